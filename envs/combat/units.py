@@ -1,0 +1,106 @@
+"""Unit types of the combat simulator, as data.
+
+Figures follow StarCraft II (Legacy of the Void, the version SMAC runs) as collected by
+SMAClite and Liquipedia: time is in game seconds, distances in map units, ``size`` is the
+unit's diameter. A unit's weapon ``range`` is measured edge to edge, as in the game: a unit
+can hit a target whose centre is within ``range + own radius + target radius``.
+
+Adding a unit type is adding one entry to ``UNIT_TYPES``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+MELEE_RANGE = 0.1  # SC2 melee weapons reach 0.1 beyond the two units' edges
+
+# Unit attributes that bonus damage refers to.
+LIGHT, ARMORED, BIOLOGICAL, MECHANICAL = "light", "armored", "biological", "mechanical"
+
+
+@dataclass(frozen=True)
+class UnitType:
+    """One unit type's figures. Healers (``heal_rate > 0``) never deal damage."""
+
+    name: str
+    hp: float
+    armor: float
+    speed: float  # map units per second
+    size: float  # diameter
+    attributes: frozenset[str]
+    shield: float = 0.0
+    damage: float = 0.0  # per hit, before armor
+    bonus: dict[str, float] = field(default_factory=dict)  # extra damage per hit vs attribute
+    hits: int = 1  # hits per attack (a zealot strikes twice)
+    cooldown: float = 0.0  # seconds between attacks
+    range: float = MELEE_RANGE  # weapon (or heal) range, edge to edge
+    air: bool = False  # flying units neither block nor are blocked by ground units
+    targets_air: bool = True  # whether the weapon can hit flying units
+    hp_regen: float = 0.0  # hp per second, always on (zerg)
+    heal_rate: float = 0.0  # hp per second restored to the heal target
+    heal_per_energy: float = 0.0  # hp restored per point of energy
+    energy_max: float = 0.0
+    energy_start: float = 0.0
+    energy_regen: float = 0.0  # energy per second
+    scan_range: float = 5.0  # how far the built-in AI looks for targets (SMAClite's default)
+
+    @property
+    def radius(self) -> float:
+        return self.size / 2
+
+    @property
+    def is_healer(self) -> bool:
+        return self.heal_rate > 0
+
+    def damage_per_hit(self, target: UnitType) -> float:
+        """Damage of one hit on ``target`` before armor, with bonuses; 0 if it cannot hit it."""
+        if self.is_healer or (target.air and not self.targets_air):
+            return 0.0
+        return self.damage + sum(amount for attr, amount in self.bonus.items() if attr in target.attributes)
+
+
+UNIT_TYPES: dict[str, UnitType] = {
+    unit.name: unit
+    for unit in (
+        UnitType(
+            "stalker", hp=80, shield=80, armor=1, damage=13, bonus={ARMORED: 5}, cooldown=1.34,
+            range=6, speed=4.13, size=1.25, attributes=frozenset({ARMORED, MECHANICAL}),
+        ),
+        UnitType(
+            "zealot", hp=100, shield=50, armor=1, damage=8, hits=2, cooldown=0.86,
+            range=MELEE_RANGE, speed=3.15, size=1.0, attributes=frozenset({LIGHT, BIOLOGICAL}),
+            targets_air=False,
+        ),
+        UnitType(
+            "marine", hp=45, armor=0, damage=6, cooldown=0.61, range=5, speed=3.15, size=0.75,
+            attributes=frozenset({LIGHT, BIOLOGICAL}),
+        ),
+        UnitType(
+            # Marauders' Punisher Grenades hit ground units only.
+            "marauder", hp=125, armor=1, damage=10, bonus={ARMORED: 10}, cooldown=1.07, range=6,
+            speed=3.15, size=1.125, attributes=frozenset({ARMORED, BIOLOGICAL}), targets_air=False,
+        ),
+        UnitType(
+            # 9 hp/s at 3 hp per energy: a medivac spends 3 energy per second of healing.
+            "medivac", hp=150, armor=1, range=4, speed=3.5, size=1.5,
+            attributes=frozenset({ARMORED, MECHANICAL}), air=True, heal_rate=9.0,
+            heal_per_energy=3.0, energy_max=200, energy_start=50, energy_regen=0.5625,
+        ),
+        UnitType(
+            "hydralisk", hp=90, armor=0, damage=12, cooldown=0.59, range=5, speed=3.15,
+            size=1.25, attributes=frozenset({LIGHT, BIOLOGICAL}),
+        ),
+        UnitType(
+            "zergling", hp=35, armor=0, damage=5, cooldown=0.497, range=MELEE_RANGE, speed=4.13,
+            size=0.75, attributes=frozenset({LIGHT, BIOLOGICAL}), targets_air=False, hp_regen=0.38,
+        ),
+    )
+}
+
+
+def get_unit_type(name: str) -> UnitType:
+    """The unit type called ``name``; a ValueError lists the known ones otherwise."""
+    try:
+        return UNIT_TYPES[name]
+    except KeyError:
+        raise ValueError(f"unknown unit type {name!r}; known unit types: {', '.join(UNIT_TYPES)}") from None
