@@ -292,48 +292,64 @@ def _issue_orders(units, orders, stats, actions, n_agents):
             orders[i, TARGET] = k if stats[i, HEALER] > 0.0 else n_agents + k
 
 
-@njit(cache=True, parallel=True)
-def step_battles(units, orders, stats, damage, reach, actions, steps, n_agents, width, height,
-                 attack_x, attack_y, episode_limit, reward_scale,
-                 reward, terminated, truncated, won):
-    """Advance every battle by one agent step; fills reward, terminated, truncated, won [E].
+@njit(cache=True)
+def _step_battle(units, orders, stats, damage, reach, actions, steps, e, n_agents, width, height,
+                 attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won):
+    """Advance battle ``e`` by one agent step; fills reward, terminated, truncated, won [e].
 
     A side whose units are all dead or all healers has lost (SMAC's rule for MMM-type maps;
     checked for the allies first). Reaching ``episode_limit`` steps without a result is a
     truncation, and a loss. The reward (damage to enemies + 10 per kill + 200 for a win) is
     multiplied by ``reward_scale`` so that a flawless win returns 20.
     """
-    n_envs, n_units = units.shape[0], units.shape[1]
-    for e in prange(n_envs):
-        fired = np.empty(n_units, dtype=np.int64)
-        new_x = np.empty(n_units)
-        new_y = np.empty(n_units)
-        _issue_orders(units[e], orders[e], stats, actions[e], n_agents)
-        r = 0.0
-        for _ in range(TICKS_PER_STEP):
-            r += _tick(units[e], orders[e], stats, damage, reach, n_agents, width, height,
-                       attack_x, attack_y, fired, new_x, new_y)
-        ally_fighters, enemy_fighters = 0, 0
-        for u in range(n_units):
-            if units[e, u, HP] > 0.0 and stats[u, HEALER] == 0.0:
-                if u < n_agents:
-                    ally_fighters += 1
-                else:
-                    enemy_fighters += 1
-        steps[e] += 1
-        won[e] = ally_fighters > 0 and enemy_fighters == 0
-        terminated[e] = ally_fighters == 0 or enemy_fighters == 0
-        truncated[e] = (not terminated[e]) and steps[e] >= episode_limit
-        if won[e]:
-            r += REWARD_WIN
-        reward[e] = r * reward_scale
+    n_units = units.shape[1]
+    fired = np.empty(n_units, dtype=np.int64)
+    new_x = np.empty(n_units)
+    new_y = np.empty(n_units)
+    _issue_orders(units[e], orders[e], stats, actions[e], n_agents)
+    r = 0.0
+    for _ in range(TICKS_PER_STEP):
+        r += _tick(units[e], orders[e], stats, damage, reach, n_agents, width, height,
+                   attack_x, attack_y, fired, new_x, new_y)
+    ally_fighters, enemy_fighters = 0, 0
+    for u in range(n_units):
+        if units[e, u, HP] > 0.0 and stats[u, HEALER] == 0.0:
+            if u < n_agents:
+                ally_fighters += 1
+            else:
+                enemy_fighters += 1
+    steps[e] += 1
+    won[e] = ally_fighters > 0 and enemy_fighters == 0
+    terminated[e] = ally_fighters == 0 or enemy_fighters == 0
+    truncated[e] = (not terminated[e]) and steps[e] >= episode_limit
+    if won[e]:
+        r += REWARD_WIN
+    reward[e] = r * reward_scale
 
 
+# Two drivers over the battles: one spread over the cores, one serial for small batches,
+# where starting threads costs more than it saves (and suffers most when cores are busy).
 @njit(cache=True, parallel=True)
-def observe_battles(units, stats, unit_type_id, last_actions, env_ids, n_agents, n_actions,
+def step_battles(units, orders, stats, damage, reach, actions, steps, n_agents, width, height,
+                 attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won):
+    for e in prange(units.shape[0]):
+        _step_battle(units, orders, stats, damage, reach, actions, steps, e, n_agents, width, height,
+                     attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won)
+
+
+@njit(cache=True)
+def step_battles_serial(units, orders, stats, damage, reach, actions, steps, n_agents, width, height,
+                        attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won):
+    for e in range(units.shape[0]):
+        _step_battle(units, orders, stats, damage, reach, actions, steps, e, n_agents, width, height,
+                     attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won)
+
+
+@njit(cache=True)
+def _observe_battle(units, stats, unit_type_id, last_actions, e, n_agents, n_actions,
                     width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
                     obs_last_action, obs_agent_id, state_last_action, obs, state, avail):
-    """Write SMAC's observations, global state and availability masks for the given battles.
+    """Write SMAC's observations, global state and availability masks of battle ``e``.
 
     Layouts (SMAC's, in this order; [..] only where the scenario has shields / type bits):
     obs   = 4 move flags | per enemy: attackable, dist, dx, dy, hp, [shield], [type]
@@ -356,114 +372,132 @@ def observe_battles(units, stats, unit_type_id, last_actions, env_ids, n_agents,
     ally_state_feats = 4 + ally_shield_bits + n_type_bits
     enemy_state_feats = 3 + enemy_shield_bits + n_type_bits
     cx, cy = width / 2, height / 2
-    for idx in prange(env_ids.shape[0]):
-        e = env_ids[idx]
-        un = units[e]
-        obs[e] = 0.0
-        state[e] = 0.0
-        avail[e] = False
-        for i in range(n_agents):
-            if un[i, HP] <= 0.0:
-                avail[e, i, NO_OP] = True
+    un = units[e]
+    obs[e] = 0.0
+    state[e] = 0.0
+    avail[e] = False
+    for i in range(n_agents):
+        if un[i, HP] <= 0.0:
+            avail[e, i, NO_OP] = True
+            continue
+        # Availability.
+        avail[e, i, STOP] = True
+        for m in range(4):
+            px = un[i, X] + MOVE_DX[m] * MOVE_AMOUNT / 2
+            py = un[i, Y] + MOVE_DY[m] * MOVE_AMOUNT / 2
+            avail[e, i, MOVE_NORTH + m] = 0.0 <= px < width and 0.0 <= py < height
+        healer = stats[i, HEALER] > 0.0
+        for k in range(n_actions - N_NON_TARGET_ACTIONS):
+            t = k if healer else n_agents + k
+            if t >= n_units or (healer and (t >= n_agents or t == i or stats[t, HEALER] > 0.0)):
                 continue
-            # Availability.
-            avail[e, i, STOP] = True
-            for m in range(4):
-                px = un[i, X] + MOVE_DX[m] * MOVE_AMOUNT / 2
-                py = un[i, Y] + MOVE_DY[m] * MOVE_AMOUNT / 2
-                avail[e, i, MOVE_NORTH + m] = 0.0 <= px < width and 0.0 <= py < height
-            healer = stats[i, HEALER] > 0.0
-            for k in range(n_actions - N_NON_TARGET_ACTIONS):
-                t = k if healer else n_agents + k
-                if t >= n_units or (healer and (t >= n_agents or t == i or stats[t, HEALER] > 0.0)):
-                    continue
-                if un[t, HP] > 0.0 and _dist(un, i, t) <= SHOOT_RANGE:
-                    avail[e, i, N_NON_TARGET_ACTIONS + k] = True
-            # Observation.
-            o = obs[e, i]
-            for m in range(4):
-                o[m] = 1.0 if avail[e, i, MOVE_NORTH + m] else 0.0
-            for k in range(n_enemies):
-                t = n_agents + k
-                d = _dist(un, i, t)
-                if un[t, HP] <= 0.0 or d >= SIGHT_RANGE:
-                    continue
-                b = 4 + k * enemy_feats
-                # SMAC reads the flag from the attack action's slot, which for a healer
-                # means "ally k is healable".
-                o[b] = 1.0 if avail[e, i, N_NON_TARGET_ACTIONS + k] else 0.0
-                o[b + 1] = d / SIGHT_RANGE
-                o[b + 2] = (un[t, X] - un[i, X]) / SIGHT_RANGE
-                o[b + 3] = (un[t, Y] - un[i, Y]) / SIGHT_RANGE
-                o[b + 4] = un[t, HP] / stats[t, HP_MAX]
-                b += 5
-                if enemy_shield_bits:
-                    o[b] = un[t, SHIELD] / stats[t, SHIELD_MAX] if stats[t, SHIELD_MAX] > 0 else 0.0
-                    b += 1
-                if n_type_bits:
-                    o[b + unit_type_id[t]] = 1.0
-            j_pos = 0
-            for j in range(n_agents):
-                if j == i:
-                    continue
-                b = ally_base + j_pos * ally_feats
-                j_pos += 1
-                d = _dist(un, i, j)
-                if un[j, HP] <= 0.0 or d >= SIGHT_RANGE:
-                    continue
-                o[b] = 1.0
-                o[b + 1] = d / SIGHT_RANGE
-                o[b + 2] = (un[j, X] - un[i, X]) / SIGHT_RANGE
-                o[b + 3] = (un[j, Y] - un[i, Y]) / SIGHT_RANGE
-                o[b + 4] = un[j, HP] / stats[j, HP_MAX]
-                b += 5
-                if ally_shield_bits:
-                    o[b] = un[j, SHIELD] / stats[j, SHIELD_MAX] if stats[j, SHIELD_MAX] > 0 else 0.0
-                    b += 1
-                if n_type_bits:
-                    o[b + unit_type_id[j]] = 1.0
-                    b += n_type_bits
-                if obs_last_action:
-                    o[b + last_actions[e, j]] = 1.0
-            b = own_base
-            o[b] = un[i, HP] / stats[i, HP_MAX]
-            b += 1
+            if un[t, HP] > 0.0 and _dist(un, i, t) <= SHOOT_RANGE:
+                avail[e, i, N_NON_TARGET_ACTIONS + k] = True
+        # Observation.
+        o = obs[e, i]
+        for m in range(4):
+            o[m] = 1.0 if avail[e, i, MOVE_NORTH + m] else 0.0
+        for k in range(n_enemies):
+            t = n_agents + k
+            d = _dist(un, i, t)
+            if un[t, HP] <= 0.0 or d >= SIGHT_RANGE:
+                continue
+            b = 4 + k * enemy_feats
+            # SMAC reads the flag from the attack action's slot, which for a healer
+            # means "ally k is healable".
+            o[b] = 1.0 if avail[e, i, N_NON_TARGET_ACTIONS + k] else 0.0
+            o[b + 1] = d / SIGHT_RANGE
+            o[b + 2] = (un[t, X] - un[i, X]) / SIGHT_RANGE
+            o[b + 3] = (un[t, Y] - un[i, Y]) / SIGHT_RANGE
+            o[b + 4] = un[t, HP] / stats[t, HP_MAX]
+            b += 5
+            if enemy_shield_bits:
+                o[b] = un[t, SHIELD] / stats[t, SHIELD_MAX] if stats[t, SHIELD_MAX] > 0 else 0.0
+                b += 1
+            if n_type_bits:
+                o[b + unit_type_id[t]] = 1.0
+        j_pos = 0
+        for j in range(n_agents):
+            if j == i:
+                continue
+            b = ally_base + j_pos * ally_feats
+            j_pos += 1
+            d = _dist(un, i, j)
+            if un[j, HP] <= 0.0 or d >= SIGHT_RANGE:
+                continue
+            o[b] = 1.0
+            o[b + 1] = d / SIGHT_RANGE
+            o[b + 2] = (un[j, X] - un[i, X]) / SIGHT_RANGE
+            o[b + 3] = (un[j, Y] - un[i, Y]) / SIGHT_RANGE
+            o[b + 4] = un[j, HP] / stats[j, HP_MAX]
+            b += 5
             if ally_shield_bits:
-                o[b] = un[i, SHIELD] / stats[i, SHIELD_MAX] if stats[i, SHIELD_MAX] > 0 else 0.0
+                o[b] = un[j, SHIELD] / stats[j, SHIELD_MAX] if stats[j, SHIELD_MAX] > 0 else 0.0
                 b += 1
             if n_type_bits:
-                o[b + unit_type_id[i]] = 1.0
+                o[b + unit_type_id[j]] = 1.0
                 b += n_type_bits
-            if obs_agent_id:
-                o[b + i] = 1.0
-        # Global state.
-        s = state[e]
-        for u in range(n_units):
-            if un[u, HP] <= 0.0:
-                continue
-            if u < n_agents:
-                b = u * ally_state_feats
-                s[b] = un[u, HP] / stats[u, HP_MAX]
-                if stats[u, HEALER] > 0.0:
-                    s[b + 1] = un[u, ENERGY] / stats[u, ENERGY_MAX]
-                elif stats[u, COOLDOWN_MAX] > 0.0:
-                    s[b + 1] = max(un[u, COOLDOWN], 0.0) / stats[u, COOLDOWN_MAX]
-                b += 2
-                shield_bits = ally_shield_bits
-            else:
-                b = n_agents * ally_state_feats + (u - n_agents) * enemy_state_feats
-                s[b] = un[u, HP] / stats[u, HP_MAX]
-                b += 1
-                shield_bits = enemy_shield_bits
-            s[b] = (un[u, X] - cx) / width
-            s[b + 1] = (un[u, Y] - cy) / height
+            if obs_last_action:
+                o[b + last_actions[e, j]] = 1.0
+        b = own_base
+        o[b] = un[i, HP] / stats[i, HP_MAX]
+        b += 1
+        if ally_shield_bits:
+            o[b] = un[i, SHIELD] / stats[i, SHIELD_MAX] if stats[i, SHIELD_MAX] > 0 else 0.0
+            b += 1
+        if n_type_bits:
+            o[b + unit_type_id[i]] = 1.0
+            b += n_type_bits
+        if obs_agent_id:
+            o[b + i] = 1.0
+    # Global state.
+    s = state[e]
+    for u in range(n_units):
+        if un[u, HP] <= 0.0:
+            continue
+        if u < n_agents:
+            b = u * ally_state_feats
+            s[b] = un[u, HP] / stats[u, HP_MAX]
+            if stats[u, HEALER] > 0.0:
+                s[b + 1] = un[u, ENERGY] / stats[u, ENERGY_MAX]
+            elif stats[u, COOLDOWN_MAX] > 0.0:
+                s[b + 1] = max(un[u, COOLDOWN], 0.0) / stats[u, COOLDOWN_MAX]
             b += 2
-            if shield_bits:
-                s[b] = un[u, SHIELD] / stats[u, SHIELD_MAX] if stats[u, SHIELD_MAX] > 0 else 0.0
-                b += 1
-            if n_type_bits:
-                s[b + unit_type_id[u]] = 1.0
-        if state_last_action:
-            b = n_agents * ally_state_feats + n_enemies * enemy_state_feats
-            for i in range(n_agents):
-                s[b + i * n_actions + last_actions[e, i]] = 1.0
+            shield_bits = ally_shield_bits
+        else:
+            b = n_agents * ally_state_feats + (u - n_agents) * enemy_state_feats
+            s[b] = un[u, HP] / stats[u, HP_MAX]
+            b += 1
+            shield_bits = enemy_shield_bits
+        s[b] = (un[u, X] - cx) / width
+        s[b + 1] = (un[u, Y] - cy) / height
+        b += 2
+        if shield_bits:
+            s[b] = un[u, SHIELD] / stats[u, SHIELD_MAX] if stats[u, SHIELD_MAX] > 0 else 0.0
+            b += 1
+        if n_type_bits:
+            s[b + unit_type_id[u]] = 1.0
+    if state_last_action:
+        b = n_agents * ally_state_feats + n_enemies * enemy_state_feats
+        for i in range(n_agents):
+            s[b + i * n_actions + last_actions[e, i]] = 1.0
+
+
+@njit(cache=True, parallel=True)
+def observe_battles(units, stats, unit_type_id, last_actions, env_ids, n_agents, n_actions,
+                    width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
+                    obs_last_action, obs_agent_id, state_last_action, obs, state, avail):
+    for k in prange(env_ids.shape[0]):
+        _observe_battle(units, stats, unit_type_id, last_actions, env_ids[k], n_agents, n_actions,
+                        width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
+                        obs_last_action, obs_agent_id, state_last_action, obs, state, avail)
+
+
+@njit(cache=True)
+def observe_battles_serial(units, stats, unit_type_id, last_actions, env_ids, n_agents, n_actions,
+                           width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
+                           obs_last_action, obs_agent_id, state_last_action, obs, state, avail):
+    for k in range(env_ids.shape[0]):
+        _observe_battle(units, stats, unit_type_id, last_actions, env_ids[k], n_agents, n_actions,
+                        width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
+                        obs_last_action, obs_agent_id, state_last_action, obs, state, avail)

@@ -10,6 +10,7 @@ from envs.combat import core
 from envs.combat.scenarios import Scenario, get_scenario
 
 INVALID_ACTION_MODES = ("raise", "stop")
+PARALLEL_MIN_ENVS = 16  # smaller batches run on one core: starting threads would cost more
 
 
 class CombatEnv:
@@ -157,7 +158,8 @@ class CombatEnv:
                              "call reset() before stepping again (or use autoreset=True)")
         actions = self._check_actions(actions)
         self.last_actions[:] = actions
-        core.step_battles(
+        step = core.step_battles if self.num_envs >= PARALLEL_MIN_ENVS else core.step_battles_serial
+        step(
             self.units, self.orders, self._stats, self._damage, self._reach, actions, self.steps,
             self.n_agents, self.width, self.height, *self.scenario.attack_point, self.episode_limit,
             self.reward_scale, self._reward, self._terminated, self._truncated, self._won,
@@ -188,7 +190,8 @@ class CombatEnv:
         return self._obs.copy(), self._state.copy(), self._avail.copy()
 
     def _observe(self, env_ids: np.ndarray) -> None:
-        core.observe_battles(
+        observe = core.observe_battles if len(env_ids) >= PARALLEL_MIN_ENVS else core.observe_battles_serial
+        observe(
             self.units, self._stats, self._unit_type_id, self.last_actions, env_ids, self.n_agents,
             self.n_actions, self.width, self.height, self.n_type_bits, self.ally_shield_bits,
             self.enemy_shield_bits, self.obs_last_action, self.obs_agent_id, self.state_last_action,
