@@ -1,0 +1,339 @@
+"""Battle mechanics, checked on hand-built situations.
+
+Each test builds a one-battle env, removes the units it does not need (hp 0), puts the rest
+where it wants them with ``set_unit`` and steps. One agent step is 8 ticks of 1/16 s.
+"""
+
+import numpy as np
+import pytest
+
+from envs.combat import CombatEnv, core
+from envs.combat.units import UNIT_TYPES
+
+STEP_SECONDS = core.TICK * core.TICKS_PER_STEP
+STOP, NO_OP, MOVE_EAST = core.STOP, core.NO_OP, core.MOVE_EAST
+FAR = (30.0, 30.0)  # a corner far from the action at (4, 4)
+
+
+def battle(scenario: str, keep: list[int], **kwargs) -> CombatEnv:
+    """A one-battle env in which only the unit slots in ``keep`` are alive."""
+    env = CombatEnv(scenario, num_envs=1, seed=0, start_jitter=0.0, **kwargs)
+    for u in range(env.n_units):
+        if u not in keep:
+            env.set_unit(0, u, hp=0.0, shield=0.0)
+    env.observe()
+    return env
+
+
+def act(env: CombatEnv, **agent_actions: int) -> tuple:
+    """Step with the given actions (``a0=6``...); living agents not named stop, dead ones no-op."""
+    actions = np.where(env.units[0, : env.n_agents, core.HP] > 0, STOP, NO_OP)[None]
+    for name, action in agent_actions.items():
+        actions[0, int(name[1:])] = action
+    return env.step(actions)
+
+
+def figures(env: CombatEnv, unit: int) -> dict[str, float]:
+    u = env.units[0, unit]
+    return {"x": u[core.X], "y": u[core.Y], "hp": u[core.HP], "shield": u[core.SHIELD],
+            "energy": u[core.ENERGY], "cooldown": u[core.COOLDOWN]}
+
+
+def touching(a: str, b: str) -> float:
+    """A centre distance at which melee unit ``a`` reaches unit ``b``."""
+    return UNIT_TYPES[a].radius + UNIT_TYPES[b].radius + 0.05
+
+
+# --------------------------------------------------------------------------- damage
+
+def test_zealot_hit_goes_to_shield_first_then_hp_minus_armor():
+    # 3s_vs_3z: agents 0-2 are stalkers, enemies 3-5 zealots.
+    env = battle("3s_vs_3z", keep=[0, 3])
+    env.set_unit(0, 0, x=4.0, y=4.0, shield=5.0)
+    env.set_unit(0, 3, x=4.0 + touching("zealot", "stalker"), y=4.0)
+    env.observe()
+    _, _, _, reward, done, _ = act(env)
+    # The zealot strikes twice for 8: the first hit takes the last 5 shield and 3 - 1 armor = 2
+    # hp; the second, on no shield, 8 - 1 = 7 hp. Its cooldown (0.86 s) allows one attack.
+    stalker = figures(env, 0)
+    assert stalker["shield"] == 0.0
+    assert stalker["hp"] == pytest.approx(80 - 2 - 7)
+    assert reward[0] == 0.0  # damage taken by allies is not rewarded
+    assert not done[0]
+
+
+def test_armor_never_reduces_a_hit_below_half_a_point():
+    env = battle("3s_vs_3z", keep=[0, 3])
+    assert env._damage[3, 0] == 8.0  # the zealot's 8 per hit ...
+    env._damage[3, 0] = 1.0  # ... made 1, against the stalker's 1 armor
+    env.set_unit(0, 0, x=4.0, y=4.0, shield=0.0)
+    env.set_unit(0, 3, x=4.0 + touching("zealot", "stalker"), y=4.0)
+    env.observe()
+    act(env)
+    assert figures(env, 0)["hp"] == pytest.approx(80 - 2 * core.MIN_DAMAGE)
+
+
+def test_stalker_deals_bonus_damage_to_armored_targets_and_is_rewarded():
+    # 3s_vs_4z: stalkers against zealots (light): 13 per shot; a stalker (armored) takes 18.
+    assert UNIT_TYPES["stalker"].damage_per_hit(UNIT_TYPES["zealot"]) == 13
+    assert UNIT_TYPES["stalker"].damage_per_hit(UNIT_TYPES["stalker"]) == 18
+    env = battle("3s_vs_4z", keep=[0, 3])
+    env.set_unit(0, 0, x=4.0, y=4.0)
+    env.set_unit(0, 3, x=9.0, y=4.0)  # in shooting range, out of the zealot's reach for a step
+    env.observe()
+    _, _, _, reward, _, _ = act(env, a0=core.N_NON_TARGET_ACTIONS + 0)
+    zealot = figures(env, 3)
+    assert zealot["shield"] == 50 - 13 and zealot["hp"] == 100
+    assert reward[0] == pytest.approx(13 * env.reward_scale)
+
+
+def test_shields_regenerate_only_after_ten_seconds_without_damage():
+    env = battle("3s_vs_3z", keep=[0, 3])
+    env.set_unit(0, 0, x=4.0, y=4.0)
+    env.set_unit(0, 3, x=4.0 + touching("zealot", "stalker"), y=4.0)
+    env.observe()
+    act(env)  # the zealot strikes on the first tick of this step: shield 80 -> 64
+    hit_shield = figures(env, 0)["shield"]
+    assert hit_shield == 64.0
+    ticks_until_regen = round(core.SHIELD_DELAY / core.TICK)  # counted from the tick of the hit
+    steps_waiting = ticks_until_regen // core.TICKS_PER_STEP
+    history = []
+    for _ in range(steps_waiting + 10):
+        env.set_unit(0, 3, x=FAR[0], y=FAR[1])  # keep the zealot away
+        act(env)
+        history.append(figures(env, 0)["shield"])
+    # Waiting: steps 2..20 (the hit's tick plus 159 more make 10 s at the end of step 20).
+    assert history[: steps_waiting - 1] == [hit_shield] * (steps_waiting - 1)
+    # Then 2 shield points per second, 1 per step, up to the maximum.
+    assert history[steps_waiting - 1] == pytest.approx(hit_shield + core.SHIELD_REGEN * STEP_SECONDS)
+    assert np.all(np.diff(history[steps_waiting - 2:]) == pytest.approx(core.SHIELD_REGEN * STEP_SECONDS))
+
+
+def test_weapon_cooldown_limits_the_rate_of_fire():
+    env = battle("3s_vs_4z", keep=[0, 3])
+    env.set_unit(0, 0, x=4.0, y=4.0)
+    shots, seconds = 0, 20.0
+    for _ in range(round(seconds / STEP_SECONDS)):
+        # A fresh zealot 6 away every step: in range for the stalker, never able to strike.
+        env.set_unit(0, 3, x=10.0, y=4.0, hp=100.0, shield=50.0)
+        env.observe()
+        act(env, a0=core.N_NON_TARGET_ACTIONS + 0)
+        lost = 150.0 - figures(env, 3)["hp"] - figures(env, 3)["shield"]
+        assert lost in (0.0, 13.0)  # never two shots within one 0.5 s step (cooldown 1.34 s)
+        shots += lost > 0
+    # Shots at 0, 1.34, 2.68, ... s: 15 of them start within 20 s.
+    assert shots == int(np.floor(seconds / UNIT_TYPES["stalker"].cooldown)) + 1
+
+
+def test_melee_units_close_in_before_striking():
+    # 2s3z: agents 0-1 stalkers, 2-4 zealots; enemies 5-6 stalkers, 7-9 zealots.
+    env = battle("2s3z", keep=[2, 7])
+    env.set_unit(0, 2, x=4.0, y=4.0)
+    env.set_unit(0, 7, x=9.0, y=4.0)
+    env.observe()
+    attack = core.N_NON_TARGET_ACTIONS + 2  # enemy 2 is slot 7
+    assert env.observe()[2][0, 2, attack]
+    act(env, a2=attack)
+    # 5 apart, 3.15 units/s: half a second is not enough to reach, so no damage yet.
+    enemy = figures(env, 7)
+    assert enemy["shield"] == 50.0
+    assert figures(env, 2)["x"] > 4.0 + 1.0
+    for _ in range(3):
+        act(env, a2=attack)
+    assert figures(env, 7)["shield"] < 50.0
+
+
+# --------------------------------------------------------------------------- healing, regeneration
+
+def mmm_slots(env: CombatEnv) -> tuple[int, list[int]]:
+    names = [t.name for t in env.unit_types[: env.n_agents]]
+    return names.index("medivac"), [i for i, n in enumerate(names) if n == "marine"]
+
+
+def test_medivac_restores_hp_and_spends_energy():
+    env = CombatEnv("MMM", num_envs=1, seed=0, start_jitter=0.0)
+    medivac, marines = mmm_slots(env)
+    patient = marines[0]
+    enemy = env.n_agents  # keep one enemy fighter, far away, so the battle goes on
+    env = battle("MMM", keep=[medivac, patient, enemy])
+    env.set_unit(0, medivac, x=4.0, y=4.0)
+    env.set_unit(0, patient, x=6.0, y=4.0, hp=20.0)
+    env.set_unit(0, enemy, x=FAR[0], y=FAR[1])
+    avail = env.observe()[2]
+    heal = core.N_NON_TARGET_ACTIONS + patient
+    assert avail[0, medivac, heal]
+    assert not avail[0, medivac, core.N_NON_TARGET_ACTIONS + medivac]  # not itself
+    energy0 = figures(env, medivac)["energy"]
+    act(env, **{f"a{medivac}": heal})
+    medivac_type = UNIT_TYPES["medivac"]
+    healed = medivac_type.heal_rate * STEP_SECONDS  # 9 hp/s
+    assert figures(env, patient)["hp"] == pytest.approx(20.0 + healed)
+    spent = healed / medivac_type.heal_per_energy  # 3 energy per second of healing
+    regen = medivac_type.energy_regen * STEP_SECONDS
+    assert figures(env, medivac)["energy"] == pytest.approx(energy0 - spent + regen)
+
+
+def test_medivac_without_energy_cannot_heal_and_cannot_attack():
+    env0 = CombatEnv("MMM", num_envs=1)
+    medivac, marines = mmm_slots(env0)
+    env = battle("MMM", keep=[medivac, marines[0], env0.n_agents])
+    env.set_unit(0, medivac, x=4.0, y=4.0, energy=0.0)
+    env.set_unit(0, marines[0], x=5.0, y=4.0, hp=20.0)
+    env.set_unit(0, env.n_agents, x=7.0, y=4.0)  # an enemy marauder in range
+    env.observe()
+    assert env._damage[medivac].max() == 0.0
+    act(env, **{f"a{medivac}": core.N_NON_TARGET_ACTIONS + marines[0]})
+    # Only the energy regenerated during the step (0.28) is spent, at 3 hp per energy.
+    regen_hp = UNIT_TYPES["medivac"].energy_regen * STEP_SECONDS * UNIT_TYPES["medivac"].heal_per_energy
+    assert figures(env, marines[0])["hp"] < 20.0 + regen_hp + 1e-9
+
+
+def test_zerglings_regenerate_hp():
+    # 6z_vs_24zerg: 6 zealots against 24 zerglings.
+    env = battle("6z_vs_24zerg", keep=[0, 6])
+    env.set_unit(0, 0, x=4.0, y=4.0)
+    env.set_unit(0, 6, x=FAR[0], y=FAR[1], hp=10.0)
+    env.observe()
+    act(env)
+    assert figures(env, 6)["hp"] == pytest.approx(10.0 + 0.38 * STEP_SECONDS)
+
+
+# --------------------------------------------------------------------------- movement
+
+@pytest.mark.parametrize("scenario, slot, unit", [("2s3z", 0, "stalker"), ("2s3z", 2, "zealot")])
+def test_a_move_goes_two_units_at_the_units_speed(scenario, slot, unit):
+    enemy = 5
+    env = battle(scenario, keep=[slot, enemy])
+    env.set_unit(0, slot, x=4.0, y=4.0)
+    env.set_unit(0, enemy, x=FAR[0], y=FAR[1])
+    env.observe()
+    act(env, **{f"a{slot}": MOVE_EAST})
+    moved = figures(env, slot)["x"] - 4.0
+    assert moved == pytest.approx(min(core.MOVE_AMOUNT, UNIT_TYPES[unit].speed * STEP_SECONDS))
+    assert figures(env, slot)["y"] == 4.0
+
+
+def test_ground_units_do_not_stack_but_air_units_fly_over():
+    env0 = CombatEnv("MMM", num_envs=1)
+    medivac, marines = mmm_slots(env0)
+    env = battle("MMM", keep=[medivac, marines[0], marines[1], env0.n_agents])
+    for u in (medivac, marines[0], marines[1]):
+        env.set_unit(0, u, x=8.0, y=8.0)
+    env.set_unit(0, env.n_agents, x=FAR[0], y=FAR[1])
+    env.observe()
+    act(env)
+    a, b, m = figures(env, marines[0]), figures(env, marines[1]), figures(env, medivac)
+    gap = np.hypot(a["x"] - b["x"], a["y"] - b["y"])
+    assert gap >= 2 * UNIT_TYPES["marine"].radius - 1e-9
+    assert (m["x"], m["y"]) == (8.0, 8.0)  # the medivac was not pushed
+
+
+def test_units_stay_inside_the_map():
+    env = battle("3s_vs_3z", keep=[0, 3])
+    env.set_unit(0, 0, x=0.7, y=16.0)
+    env.set_unit(0, 3, x=FAR[0], y=FAR[1])
+    avail = env.observe()[2]
+    assert not avail[0, 0, core.MOVE_WEST]  # half a move west leaves the map
+    assert avail[0, 0, core.MOVE_EAST]
+    env.set_unit(0, 0, x=1.5)
+    env.observe()
+    act(env, a0=core.MOVE_WEST)
+    assert figures(env, 0)["x"] == pytest.approx(UNIT_TYPES["stalker"].radius)
+
+
+# --------------------------------------------------------------------------- availability
+
+def test_attack_is_available_only_within_shooting_range():
+    env = battle("3s_vs_3z", keep=[0, 1, 3, 4])
+    env.set_unit(0, 0, x=4.0, y=4.0)
+    env.set_unit(0, 1, x=4.0, y=20.0)
+    env.set_unit(0, 3, x=4.0 + core.SHOOT_RANGE - 0.01, y=4.0)
+    env.set_unit(0, 4, x=4.0, y=4.0 + core.SHOOT_RANGE + 0.01)
+    obs, _, avail = env.observe()
+    attack = core.N_NON_TARGET_ACTIONS
+    assert avail[0, 0, attack + 0] and not avail[0, 0, attack + 1]
+    # The enemy features' first entry ("attackable") agrees with the mask.
+    enemy_feats = (env.obs_dim - 4 - (env.n_agents - 1) * (5 + env.ally_shield_bits) - 2) // env.n_enemies
+    assert obs[0, 0, 4] == 1.0 and obs[0, 0, 4 + enemy_feats] == 0.0
+    with pytest.raises(ValueError, match=r"env 0, agent 0: action 7 \(attack enemy 1\) is not available"):
+        act(env, a0=attack + 1)
+
+
+def test_dead_agents_can_only_no_op_and_see_nothing():
+    env = battle("3s_vs_3z", keep=[0, 3])
+    obs, state, avail = env.observe()
+    for dead in (1, 2):
+        assert avail[0, dead].tolist() == [True] + [False] * (env.n_actions - 1)
+        assert not obs[0, dead].any()
+    assert avail[0, 0, STOP] and not avail[0, 0, NO_OP]
+    with pytest.raises(ValueError, match="agent 1: action 1 .stop. is not available; available: 0 .no-op."):
+        env.step(np.array([[STOP, STOP, NO_OP]]))
+    lenient = battle("3s_vs_3z", keep=[0, 3], invalid_action="stop")
+    lenient.step(np.array([[NO_OP, STOP, STOP]]))  # the living agent's no-op becomes stop
+    assert lenient.last_actions[0].tolist() == [STOP, NO_OP, NO_OP]
+
+
+# --------------------------------------------------------------------------- episode ends
+
+def test_win_when_every_enemy_dies_and_its_reward():
+    env = battle("3s_vs_4z", keep=[0, 1, 2, 3])
+    for i in range(3):
+        env.set_unit(0, i, x=4.0, y=4.0 + 2 * i)
+    env.set_unit(0, 3, x=9.0, y=6.0, hp=1.0, shield=0.0)
+    env.observe()
+    attack = core.N_NON_TARGET_ACTIONS
+    _, _, _, reward, done, info = act(env, a0=attack, a1=attack, a2=attack)
+    assert done[0] and info["won"][0] and info["terminated"][0] and not info["truncated"][0]
+    # 1 hp dealt (no overkill) + 10 for the kill + 200 for the win, then scaled.
+    assert reward[0] == pytest.approx((1 + core.REWARD_KILL + core.REWARD_WIN) * env.reward_scale)
+    assert info["dead_enemies"][0] == 4
+
+
+def test_loss_when_every_agent_dies():
+    env = battle("3s_vs_3z", keep=[0, 3])
+    env.set_unit(0, 0, x=4.0, y=4.0, hp=1.0, shield=0.0)
+    env.set_unit(0, 3, x=4.0 + touching("zealot", "stalker"), y=4.0)
+    env.observe()
+    _, _, _, reward, done, info = act(env)
+    assert done[0] and info["terminated"][0] and not info["won"][0] and not info["truncated"][0]
+    assert reward[0] == 0.0
+
+
+def test_timeout_is_a_truncated_loss():
+    env = battle("3s_vs_3z", keep=[0, 3], episode_limit=3)
+    env.set_unit(0, 0, x=2.0, y=2.0)
+    env.set_unit(0, 3, x=FAR[0], y=FAR[1])
+    env.observe()
+    for step in range(1, 4):
+        env.set_unit(0, 3, x=FAR[0], y=FAR[1])
+        _, _, _, _, done, info = act(env)
+        assert done[0] == (step == 3)
+    assert info["truncated"][0] and not info["terminated"][0] and not info["won"][0]
+    assert info["episode_length"][0] == 3
+
+
+def test_a_side_left_with_only_medivacs_has_lost():
+    env0 = CombatEnv("MMM", num_envs=1)
+    medivac, marines = mmm_slots(env0)
+    enemy_medivac = env0.n_agents + medivac  # the enemy team mirrors the allies
+    assert env0.unit_types[enemy_medivac].name == "medivac"
+    # Allies: only the medivac. Enemies: a marine too. The allies lose at once.
+    env = battle("MMM", keep=[medivac, env0.n_agents + marines[0]])
+    env.set_unit(0, medivac, x=4.0, y=4.0)
+    env.observe()
+    _, _, _, _, done, info = act(env)
+    assert done[0] and not info["won"][0]
+    # Allies: a marine; enemies: only their medivac. The allies win.
+    env = battle("MMM", keep=[marines[0], enemy_medivac])
+    env.set_unit(0, marines[0], x=4.0, y=4.0)
+    env.observe()
+    _, _, _, reward, done, info = act(env)
+    assert done[0] and info["won"][0]
+    assert reward[0] == pytest.approx(core.REWARD_WIN * env.reward_scale)
+
+
+def test_a_flawless_win_returns_twenty():
+    # The scale is SMAC's: all enemy hp and shield, 10 per kill and 200 for the win make 20.
+    for scenario, max_reward in [("2s3z", 1020), ("3s5z", 1510), ("MMM", 1015), ("3s_vs_4z", 840),
+                                 ("6z_vs_24zerg", 1280)]:
+        assert CombatEnv(scenario, num_envs=1).reward_scale == pytest.approx(20 / max_reward)
