@@ -1,0 +1,5 @@
+"""Wrappers around batched envs (see ``envs``)."""
+
+from wrappers.comm_counter import CommCounter, beta
+
+__all__ = ["CommCounter", "beta"]
