@@ -303,7 +303,7 @@ class CombatEnv:
         }
 
     def render(self, env_index: int = 0, comm_pairs: np.ndarray | None = None) -> np.ndarray | None:
-        """An RGB frame (H, W, 3) uint8 of one battle, if ``render_mode="rgb_array"``.
+        """An RGB frame (H + caption, W, 3) uint8 of one battle, if ``render_mode="rgb_array"``.
 
         ``comm_pairs`` (bool [N, N], [i, j] = "j's message reached i") draws the agents that
         communicate as dashed lines.

@@ -6,6 +6,7 @@ both give the same trajectory.
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import numpy as np
@@ -64,10 +65,16 @@ class CombatParallelEnv(ParallelEnv):
         unknown = set(actions) - set(self.agents)
         if unknown:
             raise ValueError(f"actions for agents that are not acting: {sorted(unknown)}; acting: {self.agents}")
-        joint = np.full((1, self._battle.n_agents), core.NO_OP, dtype=np.int64)
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"no action for acting agents {missing}; every agent in env.agents needs one")
+        joint = np.full((1, self._battle.n_agents), core.NO_OP, dtype=np.int64)  # dead agents no-op
         for name, action in actions.items():
             joint[0, self.possible_agents.index(name)] = int(action)
-        obs, state, avail, reward, done, info = self._battle.step(joint)
+        try:
+            obs, state, avail, reward, done, info = self._battle.step(joint)
+        except ValueError as error:  # name the agent as PettingZoo users know it
+            raise ValueError(re.sub(r"^env 0, agent (\d+):", r"agent_\1:", str(error))) from None
         obs, avail, self._state = obs[0], avail[0], state[0]
         alive = ~avail[:, core.NO_OP]  # dead agents can only no-op
         observations, infos = self._per_agent(obs, avail)
@@ -75,7 +82,7 @@ class CombatParallelEnv(ParallelEnv):
         truncated = bool(info["truncated"][0])
         rewards = {a: float(reward[0]) for a in self.agents}
         terminations = {a: (battle_over and not truncated) or not alive[i] for i, a in self._indexed(self.agents)}
-        truncations = {a: truncated for a in self.agents}
+        truncations = {a: truncated and bool(alive[i]) for i, a in self._indexed(self.agents)}
         for a in self.agents:
             infos[a]["won"] = bool(info["won"][0])
         self.agents = [] if battle_over else [a for i, a in self._indexed(self.agents) if alive[i]]
