@@ -1,60 +1,711 @@
 """Variance Based Control (Zhang, Zhang & Lin, NeurIPS 2019), in one file.
 
-Status: the environments come first. This file so far sets up the batched environment and
-measures a uniformly random policy on it (win rate, return, episode length), which is the
-floor every learner must beat. The VBC learner itself (agent network, message encoder,
-mixers, variance penalty, Algorithm 1) is the next piece of work and will live here.
+    python vbc.py --env 3s_vs_4z                           # VBC with a VDN mixer
+    python vbc.py --env 3s_vs_4z --mixer qmix              # VBC + QMIX
+    python vbc.py --env 3s_vs_4z --comm none --mixer qmix  # QMIX (no communication)
+    python vbc.py --env 3s_vs_4z --comm full --lambda-var 0   # FC: full communication
+    python vbc.py --env 3s_vs_4z --comm schednet           # SchedNet: top-k broadcasting
 
-    python vbc.py --env 3s_vs_4z
+Read top to bottom:
+1. ``Args`` and the per-scenario table of lambda, delta1, delta2.
+2. The agent network: a local action generator (FC, GRU, FC -> local Q_i), a message
+   encoder f_enc (FC 196, leaky ReLU, FC -> one message of n_actions values, one encoder for
+   every pair) and the combiner (local Q_i + the sum of the messages i received).
+3. The mixers: VDN (a sum) and QMIX (a monotonic mixing network whose weights a hypernetwork
+   makes from the global state).
+4. Who talks to whom: full communication, none, SchedNet's top-k, and VBC's Algorithm 1
+   (an agent unsure of its local decision asks; agents whose message varies enough reply).
+5. The episode replay buffer, which stores only the steps that happened.
+6. The loss: double-Q TD error of Q_tot plus lambda times the variance of every message.
+7. Acting (training: full communication, epsilon-greedy), greedy evaluation through the
+   communication counter (which measures beta), logging, checkpoints, the training loop.
 """
 
 from __future__ import annotations
 
+import csv
+import dataclasses
+import json
+import math
+import os
+import random
 import time
 from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
 import tyro
+from tqdm import tqdm
 
 import envs
+from wrappers.comm_counter import CommCounter
+
+CHECKPOINT_FORMAT = 1
 
 
 @dataclass
 class Args:
-    env: str = "3s_vs_4z"
-    """scenario to run (see envs.names())"""
+    """Train VBC (or a baseline) on a multi-agent battle and report win rate and beta."""
+
+    env: Annotated[str, tyro.conf.arg(aliases=("--env-id",))] = "3s_vs_4z"
+    """scenario to train on (see envs.names())"""
+    exp_name: str = "vbc"
+    """name of this experiment, part of the run folder's name"""
     seed: int = 1
-    """seed of the environments and of the policy"""
+    """seed of the environments, the network and the exploration"""
+    total_timesteps: int = 2_000_000
+    """environment steps to train for (summed over the parallel environments)"""
     num_envs: int = 8
-    """battles run side by side"""
-    eval_episodes: int = 100
-    """episodes to measure"""
+    """battles played side by side while collecting"""
+    cuda: bool = False
+    """train on the GPU when one is available"""
+    comm: Literal["vbc", "full", "none", "schednet"] = "vbc"
+    """who talks at execution: VBC's protocol, everyone (FC), nobody (VDN/QMIX), SchedNet's top-k"""
+    mixer: Literal["vdn", "qmix"] = "vdn"
+    """how the agents' Q values are combined into Q_tot"""
+    lambda_var: float | None = None
+    """weight of the message-variance penalty (default: the scenario's row of DEFAULTS; 0 with --comm none/full)"""
+    delta1: float | None = None
+    """VBC: an agent asks for messages when its top-two local Q gap is below this (default: DEFAULTS)"""
+    delta2: float | None = None
+    """VBC: an agent replies when the variance of its message is at least this (default: DEFAULTS)"""
+    schednet_k: int | None = None
+    """SchedNet: agents allowed to broadcast each step (default: max(1, N // 2))"""
+    buffer_size: int = 5000
+    """episodes kept in the replay buffer"""
+    batch_size: int = 32
+    """episodes per gradient step"""
+    train_every_episodes: int = 8
+    """one gradient step per this many finished episodes"""
+    lr: float = 5e-4
+    """RMSprop learning rate"""
+    gamma: float = 0.99
+    """discount factor"""
+    grad_clip: float = 10.0
+    """gradient-norm clip"""
+    target_update_episodes: int = 200
+    """copy the online networks to the target networks every this many episodes"""
+    epsilon_start: float = 1.0
+    """exploration rate at the start"""
+    epsilon_finish: float = 0.05
+    """exploration rate after annealing"""
+    epsilon_anneal_steps: int = 200_000
+    """environment steps over which epsilon falls linearly"""
+    hidden_dim: int = 64
+    """width of the local action generator (FC and GRU)"""
+    message_hidden_dim: int = 196
+    """hidden width of the message encoder"""
+    mixer_embed_dim: int = 32
+    """QMIX mixing-network width"""
+    agent_last_action: bool = True
+    """feed each agent its own last action (pymarl's convention)"""
+    agent_id: bool = True
+    """feed each agent its one-hot id (pymarl's convention)"""
+    eval_interval: int = 20_000
+    """environment steps between greedy evaluations"""
+    eval_episodes: int = 32
+    """episodes per evaluation"""
+    save_model: bool = True
+    """keep the latest checkpoint (written atomically after every evaluation) in the run folder"""
+    resume: str | None = None
+    """checkpoint to continue a run from; the run goes on in that checkpoint's folder"""
+    track: bool = False
+    """log to Weights & Biases (needs `pip install wandb`)"""
+    wandb_project: str = "vbc"
+    """W&B project name"""
+    run_dir: str = "runs"
+    """where run folders are made"""
 
 
-def main(args: Args) -> None:
+# Per-scenario defaults: (lambda, VBC+VDN delta1, delta2, VBC+QMIX delta1, delta2).
+# The values are the authors' published ones for StarCraft II (poster and configs); the rows
+# without published thresholds borrow 3s_vs_4z's. Thresholds depend on the scale of the Q
+# values and have not yet been re-tuned for this simulator: use eval/evaluate.py to sweep them
+# on a trained model and override with --delta1/--delta2.
+DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
+    "3s_vs_4z": (2.0, 0.06, 0.002, 0.07, 0.004),
+    "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),
+    "6z_vs_24zerg": (5.0, 0.04, 0.023, 0.04, 0.019),
+    "2s3z": (4.0, 0.06, 0.002, 0.07, 0.004),
+    "3s5z": (5.0, 0.06, 0.002, 0.07, 0.004),
+    "MMM": (5.0, 0.06, 0.002, 0.07, 0.004),
+}
+FALLBACK_DEFAULTS = (2.0, 0.06, 0.002, 0.07, 0.004)  # any other env
+
+
+def resolve_args(args: Args, n_agents: int) -> Args:
+    """Fill the scenario defaults and refuse inconsistent settings with a clear message."""
+    row = DEFAULTS.get(envs.canonical_name(args.env), FALLBACK_DEFAULTS)
+    delta1, delta2 = (row[1], row[2]) if args.mixer == "vdn" else (row[3], row[4])
+    if args.comm != "vbc" and (args.delta1 is not None or args.delta2 is not None):
+        raise ValueError(f"--delta1/--delta2 are VBC's thresholds; they need --comm vbc, not --comm {args.comm}")
+    if args.comm != "schednet" and args.schednet_k is not None:
+        raise ValueError("--schednet-k needs --comm schednet")
+    lambda_var = args.lambda_var
+    if lambda_var is None:
+        lambda_var = row[0] if args.comm == "vbc" else 0.0
+    if not math.isfinite(lambda_var) or lambda_var < 0:
+        raise ValueError(f"--lambda-var must be a finite number >= 0, got {lambda_var}")
+    k = args.schednet_k if args.schednet_k is not None else max(1, n_agents // 2)
+    if args.comm == "schednet" and not 1 <= k <= n_agents:
+        raise ValueError(f"--schednet-k must be between 1 and the number of agents ({n_agents}), got {k}")
+    for name in ("total_timesteps", "num_envs", "buffer_size", "batch_size", "train_every_episodes",
+                 "target_update_episodes", "eval_interval", "eval_episodes"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if not 0.0 <= args.epsilon_finish <= args.epsilon_start <= 1.0:
+        raise ValueError("epsilon must satisfy 0 <= --epsilon-finish <= --epsilon-start <= 1")
+    if args.comm == "vbc":
+        delta1 = args.delta1 if args.delta1 is not None else delta1
+        delta2 = args.delta2 if args.delta2 is not None else delta2
+    else:
+        delta1 = delta2 = None
+    return dataclasses.replace(args, lambda_var=lambda_var, delta1=delta1, delta2=delta2,
+                               schednet_k=k if args.comm == "schednet" else None)
+
+
+# ----------------------------------------------------------------------------- agent network
+
+class AgentNetwork(nn.Module):
+    """Shared by all agents. Inputs [..., input_dim]; the GRU runs over a time axis.
+
+    ``forward(inputs [B, T, N, I], h [B*N, H])`` returns local Q values [B, T, N, A], messages
+    f_enc(c) [B, T, N, A], SchedNet importance logits [B, T, N] and the last hidden state.
+    The GRU does not depend on the messages, so a whole sequence goes through it in one call.
+    """
+
+    def __init__(self, input_dim: int, n_actions: int, hidden_dim: int = 64, message_hidden_dim: int = 196):
+        super().__init__()
+        self.hidden_dim = hidden_dim
+        self.fc_in = nn.Linear(input_dim, hidden_dim)
+        self.gru = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
+        self.fc_q = nn.Linear(hidden_dim, n_actions)  # local action generator's output layer
+        self.encoder = nn.Sequential(  # f_enc: c_i -> a message of n_actions values
+            nn.Linear(hidden_dim, message_hidden_dim), nn.LeakyReLU(), nn.Linear(message_hidden_dim, n_actions),
+        )
+        self.importance = nn.Linear(hidden_dim, 1)  # SchedNet's weight generator (unused otherwise)
+
+    def forward(self, inputs: torch.Tensor, h: torch.Tensor | None = None):
+        B, T, N, _ = inputs.shape
+        x = F.relu(self.fc_in(inputs))  # [B, T, N, H]
+        x = x.permute(0, 2, 1, 3).reshape(B * N, T, self.hidden_dim)
+        c, h_last = self.gru(x, None if h is None else h.unsqueeze(0))
+        c = c.reshape(B, N, T, self.hidden_dim).permute(0, 2, 1, 3)  # c_i^t: [B, T, N, H]
+        return self.fc_q(c), self.encoder(c), self.importance(c).squeeze(-1), h_last.squeeze(0)
+
+
+def combine(local_q: torch.Tensor, messages: torch.Tensor, delivered: torch.Tensor) -> torch.Tensor:
+    """The combiner: Q_i = local Q_i + sum over j of delivered[i, j] * f_enc(c_j). No parameters.
+
+    local_q, messages [..., N, A]; delivered [..., N, N] (0/1; [i, j] = j's message reached i).
+    """
+    return local_q + delivered.to(messages.dtype) @ messages
+
+
+def message_variance(messages: torch.Tensor) -> torch.Tensor:
+    """Var(f_enc(c_i)) over the elements of each message: [..., N, A] -> [..., N]."""
+    return messages.var(dim=-1, unbiased=False)
+
+
+# ----------------------------------------------------------------------------- mixers
+
+class VDNMixer(nn.Module):
+    """Q_tot = sum_i Q_i."""
+
+    def forward(self, agent_qs: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+        return agent_qs.sum(dim=-1)
+
+
+class QMixer(nn.Module):
+    """QMIX: a one-hidden-layer mixing network with non-negative weights made from the state,
+    so that dQ_tot/dQ_i >= 0 (the argmax of Q_tot is every agent's own argmax)."""
+
+    def __init__(self, n_agents: int, state_dim: int, embed_dim: int = 32):
+        super().__init__()
+        self.n_agents, self.embed_dim = n_agents, embed_dim
+        self.hyper_w1 = nn.Linear(state_dim, n_agents * embed_dim)
+        self.hyper_b1 = nn.Linear(state_dim, embed_dim)
+        self.hyper_w2 = nn.Linear(state_dim, embed_dim)
+        self.hyper_b2 = nn.Sequential(nn.Linear(state_dim, embed_dim), nn.ReLU(), nn.Linear(embed_dim, 1))
+
+    def forward(self, agent_qs: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+        lead = agent_qs.shape[:-1]
+        qs = agent_qs.reshape(-1, 1, self.n_agents)
+        s = states.reshape(-1, states.shape[-1])
+        w1 = self.hyper_w1(s).abs().view(-1, self.n_agents, self.embed_dim)
+        hidden = F.elu(qs @ w1 + self.hyper_b1(s).unsqueeze(1))  # [B, 1, embed]
+        w2 = self.hyper_w2(s).abs().unsqueeze(-1)  # [B, embed, 1]
+        q_tot = hidden @ w2 + self.hyper_b2(s).unsqueeze(1)
+        return q_tot.view(lead)
+
+
+# ----------------------------------------------------------------------------- who talks to whom
+
+def full_pairs(alive: torch.Tensor) -> torch.Tensor:
+    """Every living agent hears every other living agent: [..., N] -> [..., N, N]."""
+    n = alive.shape[-1]
+    pairs = alive.unsqueeze(-1) & alive.unsqueeze(-2)
+    return pairs & ~torch.eye(n, dtype=torch.bool, device=alive.device)
+
+
+def schednet_pairs(importance: torch.Tensor, alive: torch.Tensor, k: int) -> torch.Tensor:
+    """SchedNet: the k living agents with the largest importance weight broadcast to the others."""
+    score = importance.masked_fill(~alive, -torch.inf)
+    top = torch.topk(score, min(k, score.shape[-1]), dim=-1).indices
+    senders = torch.zeros_like(alive).scatter(-1, top, True) & alive
+    return full_pairs(alive) & senders.unsqueeze(-2)
+
+
+def vbc_pairs(local_q: torch.Tensor, messages: torch.Tensor, avail: torch.Tensor, alive: torch.Tensor,
+              delta1: float, delta2: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Algorithm 1. Returns (replies [..., N, N], requests [..., N]).
+
+    Agent i requests when the gap between its two largest local Q values over its available
+    actions is below delta1 (an agent with a single available action is sure of it); agent j
+    replies to every requester when the variance of its message is at least delta2.
+    """
+    masked = local_q.masked_fill(~avail, -torch.inf)
+    top2 = torch.topk(masked, 2, dim=-1).values
+    gap = top2[..., 0] - top2[..., 1]  # inf when only one action is available
+    requests = alive & (gap < delta1)
+    repliers = alive & (message_variance(messages) >= delta2)
+    replies = full_pairs(alive) & requests.unsqueeze(-1) & repliers.unsqueeze(-2)
+    return replies, requests
+
+
+# ----------------------------------------------------------------------------- replay buffer
+
+class EpisodeBuffer:
+    """The most recent ``capacity`` episodes, each stored with only the steps it had.
+
+    An episode of T steps keeps obs/state/avail for t = 0..T (the last is the frame after the
+    final step, to bootstrap from after a time-limit truncation), actions and rewards for
+    t = 0..T-1, and whether it ended by termination (no bootstrap) or truncation.
+    """
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self.episodes: list[dict[str, np.ndarray]] = []
+        self.next_slot = 0
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def add(self, episode: dict[str, np.ndarray]) -> None:
+        if len(self.episodes) < self.capacity:
+            self.episodes.append(episode)
+        else:
+            self.episodes[self.next_slot] = episode
+        self.next_slot = (self.next_slot + 1) % self.capacity
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """A padded batch: arrays [B, T_max(+1), ...] and ``mask`` [B, T_max] of real steps."""
+        chosen = [self.episodes[i] for i in rng.choice(len(self.episodes), batch_size, replace=False)]
+        return pad_episodes(chosen)
+
+
+def pad_episodes(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Stack episodes of different lengths, zero-padded, with a mask of the real steps."""
+    t_max = max(len(ep["actions"]) for ep in episodes)
+    batch: dict[str, np.ndarray] = {}
+    for key in ("obs", "state", "avail", "actions", "reward"):
+        length = t_max + 1 if key in ("obs", "state", "avail") else t_max
+        first = episodes[0][key]
+        out = np.zeros((len(episodes), length, *first.shape[1:]), dtype=first.dtype)
+        for b, ep in enumerate(episodes):
+            out[b, : len(ep[key])] = ep[key]
+        batch[key] = out
+    if "avail" in batch:  # padded frames: let no-op be "available" so that masked maxima stay finite
+        lengths = np.array([len(ep["actions"]) for ep in episodes])
+        pad = np.arange(t_max + 1)[None] > lengths[:, None]
+        batch["avail"][pad, :, 0] = True
+    batch["mask"] = (np.arange(t_max)[None] < np.array([len(ep["actions"]) for ep in episodes])[:, None])
+    batch["terminated"] = np.zeros((len(episodes), t_max), dtype=bool)
+    for b, ep in enumerate(episodes):
+        batch["terminated"][b, len(ep["actions"]) - 1] = bool(ep["terminated"])
+    return batch
+
+
+# ----------------------------------------------------------------------------- the learner
+
+def alive_mask(avail: torch.Tensor) -> torch.Tensor:
+    """Which agents are alive: a dead (or padding) agent's only available action is 0 (no-op)."""
+    return ~(avail[..., 0] & (avail.sum(-1) == 1))
+
+
+def agent_inputs(obs: torch.Tensor, last_actions: torch.Tensor, n_actions: int, args: Args) -> torch.Tensor:
+    """obs [..., N, O] (+ one-hot last action) (+ one-hot agent id) -> [..., N, I]."""
+    parts = [obs]
+    if args.agent_last_action:
+        parts.append(F.one_hot(last_actions, n_actions).to(obs.dtype))
+    if args.agent_id:
+        n = obs.shape[-2]
+        parts.append(torch.eye(n, device=obs.device, dtype=obs.dtype).expand(*obs.shape[:-1], n))
+    return torch.cat(parts, dim=-1)
+
+
+def input_dim(obs_dim: int, n_agents: int, n_actions: int, args: Args) -> int:
+    return obs_dim + (n_actions if args.agent_last_action else 0) + (n_agents if args.agent_id else 0)
+
+
+def training_pairs(args: Args, alive: torch.Tensor, importance: torch.Tensor) -> torch.Tensor:
+    """Who hears whom while training: everyone (VBC, FC), nobody, or SchedNet's top-k."""
+    if args.comm == "none":
+        return torch.zeros((*alive.shape, alive.shape[-1]), dtype=torch.bool, device=alive.device)
+    if args.comm == "schednet":
+        return schednet_pairs(importance, alive, args.schednet_k)
+    return full_pairs(alive)
+
+
+def schednet_gate(importance: torch.Tensor) -> torch.Tensor:
+    """How SchedNet's weights learn: every message is scaled by a straight-through gate that is
+    1 in the forward pass and carries the gradient of sigmoid(weight) backwards, so the TD loss
+    raises the weight of agents whose messages help and lowers the others'."""
+    soft = torch.sigmoid(importance)
+    return (soft - soft.detach() + 1.0).unsqueeze(-1)
+
+
+def global_q(args: Args, local_q: torch.Tensor, messages: torch.Tensor, importance: torch.Tensor,
+             alive: torch.Tensor, pairs: torch.Tensor) -> torch.Tensor:
+    if args.comm == "none":
+        return local_q
+    if args.comm == "schednet":
+        messages = messages * schednet_gate(importance)
+    return combine(local_q, messages, pairs)
+
+
+def compute_loss(args: Args, agent: AgentNetwork, mixer: nn.Module, target_agent: AgentNetwork,
+                 target_mixer: nn.Module, batch: dict[str, torch.Tensor], n_actions: int):
+    """TD loss of Q_tot (double Q) + lambda * sum over senders of Var(f_enc(c_i)), both masked."""
+    obs, avail, actions = batch["obs"], batch["avail"], batch["actions"]
+    last = torch.cat([torch.zeros_like(actions[:, :1]), actions], dim=1)  # last action at t = 0..T
+    inputs = agent_inputs(obs, last, n_actions, args)
+    alive = alive_mask(avail)
+    local_q, messages, importance, _ = agent(inputs)
+    messages = messages * alive.unsqueeze(-1)  # only the living send
+    q = global_q(args, local_q, messages, importance, alive, training_pairs(args, alive, importance))
+    with torch.no_grad():
+        t_local, t_messages, t_importance, _ = target_agent(inputs)
+        t_messages = t_messages * alive.unsqueeze(-1)
+        t_q = global_q(args, t_local, t_messages, t_importance, alive, training_pairs(args, alive, t_importance))
+        # Double Q: the online network picks the next action, the target network values it.
+        next_actions = q[:, 1:].detach().masked_fill(~avail[:, 1:], -torch.inf).argmax(-1, keepdim=True)
+        next_q = t_q[:, 1:].gather(-1, next_actions).squeeze(-1)
+        target_tot = target_mixer(next_q, batch["state"][:, 1:])
+        not_done = 1.0 - batch["terminated"].float()  # truncated episodes bootstrap
+        targets = batch["reward"] + args.gamma * not_done * target_tot
+    chosen = q[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    q_tot = mixer(chosen, batch["state"][:, :-1])
+    mask = batch["mask"].float()
+    td_loss = (((q_tot - targets) ** 2) * mask).sum() / mask.sum()
+    # Variance penalty: over each living sender's message, summed over senders, averaged over steps.
+    var = (message_variance(messages[:, :-1]) * alive[:, :-1]).sum(-1)
+    var_loss = (var * mask).sum() / mask.sum()
+    return td_loss + args.lambda_var * var_loss, td_loss.detach(), var_loss.detach()
+
+
+def make_mixer(args: Args, n_agents: int, state_dim: int) -> nn.Module:
+    return VDNMixer() if args.mixer == "vdn" else QMixer(n_agents, state_dim, args.mixer_embed_dim)
+
+
+class Learner:
+    """The networks, their targets, the optimiser and the acting state of E parallel envs."""
+
+    def __init__(self, args: Args, n_agents: int, obs_dim: int, state_dim: int, n_actions: int,
+                 device: torch.device):
+        self.args, self.n_agents, self.n_actions, self.device = args, n_agents, n_actions, device
+        in_dim = input_dim(obs_dim, n_agents, n_actions, args)
+        self.agent = AgentNetwork(in_dim, n_actions, args.hidden_dim, args.message_hidden_dim).to(device)
+        self.mixer = make_mixer(args, n_agents, state_dim).to(device)
+        self.target_agent = AgentNetwork(in_dim, n_actions, args.hidden_dim, args.message_hidden_dim).to(device)
+        self.target_mixer = make_mixer(args, n_agents, state_dim).to(device)
+        self.update_targets()
+        self.params = list(self.agent.parameters()) + list(self.mixer.parameters())
+        self.optimizer = torch.optim.RMSprop(self.params, lr=args.lr, alpha=0.99, eps=1e-5)
+
+    def update_targets(self) -> None:
+        self.target_agent.load_state_dict(self.agent.state_dict())
+        self.target_mixer.load_state_dict(self.mixer.state_dict())
+
+    def train_step(self, batch_np: dict[str, np.ndarray]) -> tuple[float, float]:
+        batch = {k: torch.as_tensor(v, device=self.device) for k, v in batch_np.items()}
+        batch["actions"] = batch["actions"].long()
+        loss, td, var = compute_loss(self.args, self.agent, self.mixer, self.target_agent, self.target_mixer,
+                                     batch, self.n_actions)
+        self.optimizer.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.params, self.args.grad_clip)
+        self.optimizer.step()
+        return float(td), float(var)
+
+    @torch.no_grad()
+    def act_step(self, obs: np.ndarray, avail: np.ndarray, last_actions: np.ndarray, h: torch.Tensor):
+        """One step of the agent network for E envs: local Q, messages, importance, next hidden."""
+        inputs = agent_inputs(torch.as_tensor(obs, device=self.device).unsqueeze(1),
+                              torch.as_tensor(last_actions, device=self.device).unsqueeze(1), self.n_actions,
+                              self.args)
+        local_q, messages, importance, h = self.agent(inputs, h)
+        alive = alive_mask(torch.as_tensor(avail, device=self.device))
+        return local_q[:, 0], messages[:, 0] * alive.unsqueeze(-1), importance[:, 0], h, alive
+
+
+def epsilon_greedy(q: torch.Tensor, avail: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+    """Greedy over available actions, or with probability epsilon a uniform available one."""
+    greedy = q.masked_fill(~torch.as_tensor(avail, device=q.device), -torch.inf).argmax(-1).cpu().numpy()
+    if epsilon <= 0.0:
+        return greedy
+    random_actions = (rng.random(avail.shape) * avail).argmax(-1)
+    explore = rng.random(greedy.shape) < epsilon
+    return np.where(explore, random_actions, greedy)
+
+
+def execution_pairs(args: Args, local_q, messages, importance, avail: np.ndarray, alive: torch.Tensor):
+    """Who talks at evaluation: Algorithm 1 for VBC, else as in training. (replies, requests)."""
+    if args.comm == "vbc":
+        avail_t = torch.as_tensor(avail, device=local_q.device)
+        return vbc_pairs(local_q, messages, avail_t, alive, args.delta1, args.delta2)
+    return training_pairs(args, alive, importance), None
+
+
+@torch.no_grad()
+def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int) -> dict[str, float]:
+    """Greedy play of the first episode of each of ``env.num_envs`` battles, communicating as
+    the method does at execution, counted by the communication counter."""
+    args = learner.args
+    obs, _, avail = env.reset(seed=seed)
+    E = env.num_envs
+    h = torch.zeros(E * env.n_agents, args.hidden_dim, device=learner.device)
+    last = np.zeros((E, env.n_agents), dtype=np.int64)
+    active = np.ones(E, dtype=bool)
+    returns, won, beta, lengths = np.zeros(E), np.zeros(E, dtype=bool), np.zeros(E), np.zeros(E)
+    traces: list[np.ndarray] = []
+    while active.any():
+        local_q, messages, importance, h, alive = learner.act_step(obs, avail, last, h)
+        if args.comm == "none":
+            q = local_q
+        else:
+            replies, requests = execution_pairs(args, local_q, messages, importance, avail, alive)
+            delivered = env.exchange(replies.cpu().numpy(), None if requests is None else requests.cpu().numpy())
+            q = combine(local_q, messages, torch.as_tensor(delivered, device=learner.device))
+        actions = epsilon_greedy(q, avail, 0.0, None)
+        obs, _, avail, reward, done, info = env.step(actions)
+        returns += np.where(active, reward, 0.0)
+        finished = active & done
+        won |= finished & info["won"]
+        beta[finished] = info["beta"][finished]
+        lengths[finished] = info["episode_length"][finished]
+        for e in np.flatnonzero(finished):
+            traces.append(env.last_episode_g[e].copy())
+        active &= ~done
+        last = np.where(done[:, None], 0, actions)
+        h = h.view(E, env.n_agents, -1).masked_fill(torch.as_tensor(done, device=learner.device)[:, None, None], 0.0)
+        h = h.view(E * env.n_agents, -1)
+    return {"win_rate": float(won[:episodes].mean()), "return": float(returns[:episodes].mean()),
+            "beta": float(beta[:episodes].mean()), "episode_length": float(lengths[:episodes].mean())}
+
+
+# ----------------------------------------------------------------------------- runs: folders, checkpoints
+
+METRIC_FIELDS = ["env_steps", "episodes", "win_rate", "return", "beta", "td_loss", "var_loss", "epsilon",
+                 "wall_time", "steps_per_second"]
+
+
+def save_checkpoint(path: str, learner: Learner, buffer: EpisodeBuffer, progress: dict, env_name: str,
+                    dims: dict, args: Args, rng: np.random.Generator) -> None:
+    """Everything a killed run needs to go on, written to a temporary file and then renamed."""
+    payload = {
+        "format": CHECKPOINT_FORMAT, "env": env_name, "dims": dims, "args": dataclasses.asdict(args),
+        "agent": learner.agent.state_dict(), "mixer": learner.mixer.state_dict(),
+        "target_agent": learner.target_agent.state_dict(), "target_mixer": learner.target_mixer.state_dict(),
+        "optimizer": learner.optimizer.state_dict(), "progress": progress,
+        "buffer": {"episodes": buffer.episodes, "next_slot": buffer.next_slot},
+        "rng": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state(), "python": random.getstate()},
+    }
+    tmp = path + ".tmp"
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str) -> dict:
+    """A checkpoint written by save_checkpoint; a clear error for a missing or corrupt file."""
+    if not os.path.isfile(path):
+        raise ValueError(f"checkpoint {path!r} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as error:  # torch raises many kinds for a damaged file
+        raise ValueError(f"checkpoint {path!r} is corrupt or not a vbc.py checkpoint "
+                         f"({type(error).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint {path!r} is not a vbc.py checkpoint of format {CHECKPOINT_FORMAT}")
+    return payload
+
+
+def make_run_dir(args: Args) -> str:
+    name = f"{envs.canonical_name(args.env)}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    path = os.path.join(args.run_dir, name)
+    os.makedirs(path, exist_ok=False)
+    return path
+
+
+def epsilon_at(args: Args, step: int) -> float:
+    frac = min(step / args.epsilon_anneal_steps, 1.0)
+    return args.epsilon_start + frac * (args.epsilon_finish - args.epsilon_start)
+
+
+def seed_everything(seed: int) -> np.random.Generator:
+    random.seed(seed)
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed)
+
+
+# ----------------------------------------------------------------------------- training
+
+def train(args: Args) -> str:
+    """Train; returns the run folder."""
+    resumed = load_checkpoint(args.resume) if args.resume else None
+    if resumed is not None:
+        saved = Args(**resumed["args"])
+        if envs.canonical_name(args.env) != resumed["env"] and args.env != Args.env:
+            raise ValueError(f"checkpoint {args.resume!r} is from env {resumed['env']!r}, not {args.env!r}")
+        args = dataclasses.replace(saved, resume=args.resume, total_timesteps=max(args.total_timesteps,
+                                                                                   saved.total_timesteps))
+    device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
+    rng = seed_everything(args.seed)
     env = envs.make(args.env, num_envs=args.num_envs, seed=args.seed)
-    rng = np.random.default_rng(args.seed)
-    _, _, avail = env.reset(seed=args.seed)
-    returns, wins, lengths = [], [], []
-    episode_return = np.zeros(env.num_envs)
-    start = time.perf_counter()
-    while len(returns) < args.eval_episodes:
-        actions = np.argmax(rng.random(avail.shape) * avail, axis=-1)  # uniform over available actions
-        _, _, avail, reward, done, info = env.step(actions)
-        episode_return += reward
+    args = resolve_args(args, env.n_agents)
+    eval_env = CommCounter(envs.make(args.env, num_envs=args.eval_episodes, seed=args.seed + 10_000),
+                           seed=args.seed)
+    dims = {"n_agents": env.n_agents, "obs_dim": env.obs_dim, "state_dim": env.state_dim, "n_actions": env.n_actions}
+    learner = Learner(args, env.n_agents, env.obs_dim, env.state_dim, env.n_actions, device)
+    buffer = EpisodeBuffer(args.buffer_size)
+    progress = {"env_steps": 0, "episodes": 0, "grad_steps": 0, "last_target_update": 0, "last_eval": -1,
+                "wall_time": 0.0, "td_loss": float("nan"), "var_loss": float("nan")}
+
+    if resumed is not None:
+        if resumed["dims"] != dims:
+            raise ValueError(f"checkpoint {args.resume!r} has sizes {resumed['dims']}, this env has {dims}")
+        learner.agent.load_state_dict(resumed["agent"])
+        learner.mixer.load_state_dict(resumed["mixer"])
+        learner.target_agent.load_state_dict(resumed["target_agent"])
+        learner.target_mixer.load_state_dict(resumed["target_mixer"])
+        learner.optimizer.load_state_dict(resumed["optimizer"])
+        buffer.episodes, buffer.next_slot = resumed["buffer"]["episodes"], resumed["buffer"]["next_slot"]
+        progress = resumed["progress"]
+        rng.bit_generator.state = resumed["rng"]["numpy"]
+        torch.set_rng_state(resumed["rng"]["torch"])
+        random.setstate(resumed["rng"]["python"])
+        run_dir = os.path.dirname(os.path.abspath(args.resume))
+    else:
+        run_dir = make_run_dir(args)
+        with open(os.path.join(run_dir, "args.json"), "w") as f:
+            json.dump(dataclasses.asdict(args), f, indent=2)
+    checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
+    metrics_path = os.path.join(run_dir, "metrics.csv")
+    if not os.path.exists(metrics_path):
+        with open(metrics_path, "w", newline="") as f:
+            csv.writer(f).writerow(METRIC_FIELDS)
+
+    from torch.utils.tensorboard import SummaryWriter  # imported here: slow to import, only for runs
+
+    writer = SummaryWriter(run_dir)
+    if args.track:
+        try:
+            import wandb
+        except ImportError:
+            raise ValueError("--track needs Weights & Biases: pip install wandb") from None
+        wandb.init(project=args.wandb_project, config=dataclasses.asdict(args), name=os.path.basename(run_dir),
+                   sync_tensorboard=True, resume="allow")
+
+    # Acting state of the E training envs; a resumed run starts fresh episodes.
+    obs, state, avail = env.reset(seed=args.seed + progress["episodes"])
+    E, N = env.num_envs, env.n_agents
+    h = torch.zeros(E * N, args.hidden_dim, device=device)
+    last = np.zeros((E, N), dtype=np.int64)
+    episode_steps: list[list[tuple]] = [[] for _ in range(E)]
+    episodes_since_train = 0
+    session_start, wall_before, start_steps = time.perf_counter(), progress["wall_time"], progress["env_steps"]
+    bar = tqdm(total=args.total_timesteps, initial=progress["env_steps"], unit="step", dynamic_ncols=True,
+               desc=f"{args.comm}+{args.mixer} {envs.canonical_name(args.env)}")
+
+    def run_evaluation() -> None:
+        result = evaluate(learner, eval_env, args.eval_episodes, seed=args.seed + 10_000)
+        session = time.perf_counter() - session_start
+        wall = wall_before + session
+        sps = (progress["env_steps"] - start_steps) / max(session, 1e-9)
+        row = {"env_steps": progress["env_steps"], "episodes": progress["episodes"], "win_rate": result["win_rate"],
+               "return": result["return"], "beta": result["beta"], "td_loss": progress["td_loss"],
+               "var_loss": progress["var_loss"], "epsilon": epsilon_at(args, progress["env_steps"]),
+               "wall_time": wall, "steps_per_second": sps}
+        with open(metrics_path, "a", newline="") as f:
+            csv.writer(f).writerow([row[k] for k in METRIC_FIELDS])
+        for k, v in row.items():
+            writer.add_scalar(f"charts/{k}", v, progress["env_steps"])
+        bar.write(f"step {progress['env_steps']:>9,}  episodes {progress['episodes']:>6,}  "
+                  f"win {result['win_rate']:6.1%}  return {result['return']:5.2f}  beta {result['beta']:.3f}  "
+                  f"td {progress['td_loss']:.4f}  eps {row['epsilon']:.3f}  {sps:,.0f} steps/s")
+        progress["last_eval"] = progress["env_steps"]
+        progress["wall_time"] = wall
+        if args.save_model:
+            save_checkpoint(checkpoint_path, learner, buffer, progress, envs.canonical_name(args.env), dims, args, rng)
+
+    if progress["last_eval"] < 0:
+        run_evaluation()  # the untrained policy: the curve's first point
+    while progress["env_steps"] < args.total_timesteps:
+        epsilon = epsilon_at(args, progress["env_steps"])
+        local_q, messages, importance, h, alive = learner.act_step(obs, avail, last, h)
+        pairs = training_pairs(args, alive, importance)
+        q = global_q(args, local_q, messages, importance, alive, pairs)
+        actions = epsilon_greedy(q, avail, epsilon, rng)
+        next_obs, next_state, next_avail, reward, done, info = env.step(actions)
+        for e in range(E):
+            episode_steps[e].append((obs[e], state[e], avail[e], actions[e], reward[e]))
         for e in np.flatnonzero(done):
-            returns.append(episode_return[e])
-            wins.append(info["won"][e])
-            lengths.append(info["episode_length"][e])
-        episode_return[done] = 0.0
-    n = args.eval_episodes
-    print(f"{args.env}: random policy over {n} episodes: win rate {np.mean(wins[:n]):.1%}, "
-          f"return {np.mean(returns[:n]):.2f} (max 20), length {np.mean(lengths[:n]):.1f} steps, "
-          f"{sum(lengths) / (time.perf_counter() - start):,.0f} env-steps/s")
+            steps = episode_steps[e]
+            buffer.add({
+                "obs": np.stack([s[0] for s in steps] + [info["final_obs"][e]]),
+                "state": np.stack([s[1] for s in steps] + [info["final_state"][e]]),
+                "avail": np.stack([s[2] for s in steps] + [info["final_avail"][e]]),
+                "actions": np.stack([s[3] for s in steps]),
+                "reward": np.array([s[4] for s in steps], dtype=np.float32),
+                "terminated": bool(info["terminated"][e]),
+            })
+            episode_steps[e] = []
+        obs, state, avail = next_obs, next_state, next_avail
+        last = np.where(done[:, None], 0, actions)
+        h = h.view(E, N, -1).masked_fill(torch.as_tensor(done, device=device)[:, None, None], 0.0).view(E * N, -1)
+        progress["env_steps"] += E
+        progress["episodes"] += int(done.sum())
+        episodes_since_train += int(done.sum())
+        bar.update(E)
+
+        while episodes_since_train >= args.train_every_episodes and len(buffer) >= args.batch_size:
+            episodes_since_train -= args.train_every_episodes
+            td, var = learner.train_step(buffer.sample(args.batch_size, rng))
+            progress["td_loss"], progress["var_loss"] = td, var
+            progress["grad_steps"] += 1
+        if progress["episodes"] - progress["last_target_update"] >= args.target_update_episodes:
+            learner.update_targets()
+            progress["last_target_update"] = progress["episodes"]
+        if progress["env_steps"] - progress["last_eval"] >= args.eval_interval:
+            run_evaluation()
+    if progress["last_eval"] != progress["env_steps"]:
+        run_evaluation()
+    bar.close()
+    writer.close()
+    return run_dir
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    try:
+        run_dir = train(args)
+    except ValueError as error:  # bad input: one clear line, no traceback
+        raise SystemExit(f"error: {error}") from None
+    print(f"run saved in {run_dir}")
 
 
 if __name__ == "__main__":
-    try:
-        main(tyro.cli(Args))
-    except ValueError as error:  # bad input: one clear line, no traceback
-        raise SystemExit(f"error: {error}") from None
+    main()

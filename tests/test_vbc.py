@@ -1,0 +1,300 @@
+"""vbc.py's pieces: combiner, variance term, mixers, protocol decisions, buffer, loss, runs."""
+
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+import vbc
+
+
+def args(**overrides) -> vbc.Args:
+    return vbc.Args(**overrides)
+
+
+# ----------------------------------------------------------------------------- combiner, variance
+
+def test_combiner_adds_exactly_the_delivered_messages():
+    local_q = torch.tensor([[0.1, 1.6, 3.8], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    messages = torch.tensor([[9.0, 9.0, 9.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
+    delivered = torch.tensor([[0, 1, 1], [0, 0, 0], [1, 0, 0]], dtype=torch.bool)
+    q = vbc.combine(local_q, messages, delivered)
+    torch.testing.assert_close(q[0], torch.tensor([1.1, 3.6, 3.8]))  # + m1 + m2
+    torch.testing.assert_close(q[1], local_q[1])  # heard nothing
+    torch.testing.assert_close(q[2], torch.tensor([10.0, 10.0, 10.0]))  # + m0
+
+
+def test_full_communication_is_the_sum_of_the_others_messages():
+    local_q, messages = torch.randn(5, 4, 3, 6), torch.randn(5, 4, 3, 6)
+    alive = torch.ones(5, 4, 3, dtype=torch.bool)
+    q = vbc.combine(local_q, messages, vbc.full_pairs(alive))
+    torch.testing.assert_close(q, local_q + messages.sum(-2, keepdim=True) - messages)
+
+
+def test_message_variance_is_over_each_messages_elements():
+    messages = torch.tensor([[1.0, 1.0, 1.0, 1.0], [0.0, 2.0, 0.0, 2.0]])
+    torch.testing.assert_close(vbc.message_variance(messages), torch.tensor([0.0, 1.0]))
+
+
+# ----------------------------------------------------------------------------- mixers
+
+def test_vdn_is_the_sum():
+    qs = torch.randn(4, 7, 3)
+    torch.testing.assert_close(vbc.VDNMixer()(qs, torch.randn(4, 7, 10)), qs.sum(-1))
+
+
+def test_qmix_is_monotonic_in_every_agents_q():
+    torch.manual_seed(0)
+    mixer = vbc.QMixer(n_agents=4, state_dim=12, embed_dim=32)
+    qs = torch.randn(64, 4, requires_grad=True)
+    states = torch.randn(64, 12)
+    q_tot = mixer(qs, states)
+    assert q_tot.shape == (64,)
+    grads = torch.autograd.grad(q_tot.sum(), qs)[0]
+    assert (grads >= 0).all()
+    # State-dependent: the same Q values mix differently in another state.
+    assert not torch.allclose(mixer(qs, states), mixer(qs, torch.randn(64, 12)))
+
+
+# ----------------------------------------------------------------------------- who talks
+
+def test_vbc_protocol_on_the_papers_example():
+    # Agent 0's local Q is (0.1, 1.6, 3.8): gap 2.2 >= delta1 = 1, so it does not ask.
+    # Agent 1 is unsure (gap 0.1) and asks; agent 2's message varies enough to reply, agent 0's does not.
+    local_q = torch.tensor([[0.1, 1.6, 3.8], [1.0, 1.1, 0.0], [0.0, 5.0, 0.0]])
+    messages = torch.tensor([[0.1, 0.1, 0.1], [0.0, 0.0, 0.0], [0.0, 3.0, -3.0]])
+    avail = torch.ones(3, 3, dtype=torch.bool)
+    alive = torch.ones(3, dtype=torch.bool)
+    replies, requests = vbc.vbc_pairs(local_q, messages, avail, alive, delta1=1.0, delta2=0.5)
+    assert requests.tolist() == [False, True, False]
+    assert replies.tolist() == [[False, False, False], [False, False, True], [False, False, False]]
+
+
+def test_vbc_protocol_looks_only_at_available_actions_and_living_agents():
+    local_q = torch.tensor([[5.0, 0.0, 4.95], [2.0, 2.0, 0.0], [0.0, 0.0, 0.0]])
+    messages = torch.tensor([[0.0, 4.0, 0.0], [0.0, 4.0, 0.0], [0.0, 4.0, 0.0]])
+    avail = torch.tensor([[True, True, False], [False, True, False], [True, False, False]])
+    alive = torch.tensor([True, True, False])  # agent 2 is dead: no-op only
+    replies, requests = vbc.vbc_pairs(local_q, messages, avail, alive, delta1=1.0, delta2=0.5)
+    # Agent 0: among actions 0 and 1 the gap is 5, sure. Agent 1: one action, sure.
+    assert requests.tolist() == [False, False, False]
+    replies, requests = vbc.vbc_pairs(local_q, messages, torch.ones(3, 3, dtype=torch.bool), alive, 1.0, 0.5)
+    assert requests.tolist() == [True, True, False]  # the dead never ask...
+    assert not replies[:, 2].any() and not replies[2].any()  # ...nor reply, nor hear
+    assert replies[0, 1] and replies[1, 0]
+
+
+def test_infinite_thresholds_give_full_communication():
+    local_q, messages = torch.randn(8, 3, 5), torch.randn(8, 3, 5)
+    alive = torch.ones(8, 3, dtype=torch.bool)
+    replies, requests = vbc.vbc_pairs(local_q, messages, torch.ones(8, 3, 5, dtype=torch.bool), alive,
+                                      delta1=float("inf"), delta2=-float("inf"))
+    assert requests.all()
+    assert torch.equal(replies, vbc.full_pairs(alive))
+
+
+def test_schednet_lets_the_k_most_important_living_agents_broadcast():
+    importance = torch.tensor([[0.3, 2.0, -1.0, 1.0]])
+    alive = torch.tensor([[True, False, True, True]])  # the most important is dead
+    pairs = vbc.schednet_pairs(importance, alive, k=2)[0]
+    senders = pairs.any(0)
+    assert senders.tolist() == [True, False, False, True]
+    assert pairs[:, 3].tolist() == [True, False, True, False]  # to every other living agent
+
+
+def test_schednet_gate_is_one_forward_and_trains_the_weight():
+    importance = torch.tensor([0.5, -0.5], requires_grad=True)
+    gate = vbc.schednet_gate(importance)
+    torch.testing.assert_close(gate.detach(), torch.ones(2, 1))
+    gate.sum().backward()
+    s = torch.sigmoid(torch.tensor([0.5, -0.5]))
+    torch.testing.assert_close(importance.grad, s * (1 - s))
+
+
+# ----------------------------------------------------------------------------- buffer
+
+def episode(length: int, terminated: bool, n_agents: int = 2, value: float = 1.0) -> dict:
+    return {
+        "obs": np.full((length + 1, n_agents, 3), value, dtype=np.float32),
+        "state": np.full((length + 1, 4), value, dtype=np.float32),
+        "avail": np.ones((length + 1, n_agents, 5), dtype=bool),
+        "actions": np.ones((length, n_agents), dtype=np.int64),
+        "reward": np.full(length, value, dtype=np.float32),
+        "terminated": terminated,
+    }
+
+
+def test_buffer_keeps_only_real_steps_and_the_most_recent_episodes():
+    buffer = vbc.EpisodeBuffer(capacity=3)
+    for k, length in enumerate([2, 5, 3, 4]):
+        buffer.add(episode(length, terminated=True, value=k))
+    assert len(buffer) == 3
+    assert sorted(len(ep["actions"]) for ep in buffer.episodes) == [3, 4, 5]  # the first one is gone
+    assert sum(ep["obs"].shape[0] for ep in buffer.episodes) == 4 + 5 + 6  # T + 1 frames each, no padding
+
+
+def test_padding_masks_and_end_flags():
+    batch = vbc.pad_episodes([episode(2, terminated=True), episode(4, terminated=False)])
+    assert batch["obs"].shape == (2, 5, 2, 3) and batch["actions"].shape == (2, 4, 2)
+    assert batch["mask"].tolist() == [[True, True, False, False], [True] * 4]
+    # Termination at the episode's last real step; a truncated episode never stops bootstrapping.
+    assert batch["terminated"].tolist() == [[False, True, False, False], [False] * 4]
+    assert (batch["reward"][0, 2:] == 0).all() and (batch["obs"][0, 3:] == 0).all()
+    # Padded frames look like dead agents (no-op only), so masked maxima stay finite.
+    assert batch["avail"][0, 3:, :, 0].all() and not batch["avail"][0, 3:, :, 1:].any()
+
+
+def loss_setup(mixer: str = "vdn", comm: str = "full", lambda_var: float = 0.0):
+    a = vbc.resolve_args(args(env="3m", mixer=mixer, comm=comm, lambda_var=lambda_var), n_agents=2)
+    torch.manual_seed(0)
+    learner = vbc.Learner(a, n_agents=2, obs_dim=3, state_dim=4, n_actions=5, device=torch.device("cpu"))
+    return a, learner
+
+
+def tensors(batch: dict) -> dict:
+    out = {k: torch.as_tensor(v) for k, v in batch.items()}
+    out["actions"] = out["actions"].long()
+    return out
+
+
+def test_padded_steps_do_not_change_the_loss():
+    a, learner = loss_setup(lambda_var=1.0)
+    short = episode(2, terminated=True, value=0.5)
+    alone = tensors(vbc.pad_episodes([short]))
+    padded = tensors(vbc.pad_episodes([short, episode(6, terminated=True, value=0.5)]))
+    for key in padded:  # keep only the short episode's row, now padded to length 6
+        padded[key] = padded[key][:1]
+    loss_a = vbc.compute_loss(a, learner.agent, learner.mixer, learner.target_agent, learner.target_mixer, alone, 5)
+    loss_p = vbc.compute_loss(a, learner.agent, learner.mixer, learner.target_agent, learner.target_mixer, padded, 5)
+    for x, y in zip(loss_a, loss_p, strict=True):
+        torch.testing.assert_close(x, y)
+
+
+def test_truncated_episodes_bootstrap_and_terminated_ones_do_not():
+    a, learner = loss_setup(mixer="vdn", comm="full")
+    a = vbc.dataclasses.replace(a, gamma=0.5)
+    tds = {}
+    for terminated in (True, False):
+        batch = tensors(vbc.pad_episodes([episode(1, terminated=terminated, value=0.3)]))
+        _, tds[terminated], _ = vbc.compute_loss(a, learner.agent, learner.mixer, learner.target_agent,
+                                                 learner.target_mixer, batch, 5)
+    # By hand: Q_i = local + the other agent's message; the target net equals the online one.
+    last = torch.cat([torch.zeros_like(batch["actions"][:, :1]), batch["actions"]], 1)
+    local_q, messages, _, _ = learner.agent(vbc.agent_inputs(batch["obs"], last, 5, a))
+    q = vbc.combine(local_q, messages, vbc.full_pairs(torch.ones(1, 2, 2, dtype=torch.bool)))
+    q_tot = q[0, 0].gather(-1, batch["actions"][0, 0, :, None]).sum()
+    next_value = q[0, 1].max(-1).values.sum()
+    reward = 0.3
+    torch.testing.assert_close(tds[True], ((q_tot - reward) ** 2).detach())
+    torch.testing.assert_close(tds[False], ((q_tot - reward - 0.5 * next_value) ** 2).detach())
+
+
+def test_variance_penalty_is_lambda_times_the_summed_message_variance():
+    a, learner = loss_setup(lambda_var=3.0)
+    batch = tensors(vbc.pad_episodes([episode(3, terminated=True, value=0.2)]))
+    loss, td, var = vbc.compute_loss(a, learner.agent, learner.mixer, learner.target_agent, learner.target_mixer,
+                                     batch, 5)
+    torch.testing.assert_close(loss, td + 3.0 * var)
+    inputs = vbc.agent_inputs(batch["obs"], torch.cat([torch.zeros_like(batch["actions"][:, :1]),
+                                                       batch["actions"]], 1), 5, a)
+    _, messages, _, _ = learner.agent(inputs)
+    expected = vbc.message_variance(messages[:, :-1]).sum(-1).mean()
+    torch.testing.assert_close(var, expected.detach())
+
+
+def test_a_gradient_step_lowers_the_td_loss_on_a_fixed_batch():
+    a, learner = loss_setup(mixer="qmix", comm="vbc", lambda_var=0.5)
+    batch = vbc.pad_episodes([episode(4, terminated=True, value=v) for v in (0.1, 0.5, 0.9)])
+    first, _ = learner.train_step(batch)
+    for _ in range(30):
+        last, _ = learner.train_step(batch)
+    assert last < first
+
+
+# ----------------------------------------------------------------------------- settings
+
+def test_scenario_defaults_and_overrides():
+    a = vbc.resolve_args(args(env="3s_vs_4z"), n_agents=3)
+    assert (a.lambda_var, a.delta1, a.delta2) == vbc.DEFAULTS["3s_vs_4z"][:3]
+    q = vbc.resolve_args(args(env="corridor", mixer="qmix"), n_agents=6)
+    assert (q.lambda_var, q.delta1, q.delta2) == (vbc.DEFAULTS["6z_vs_24zerg"][0], *vbc.DEFAULTS["6z_vs_24zerg"][3:])
+    o = vbc.resolve_args(args(env="3s_vs_4z", delta1=0.5, lambda_var=0.0), n_agents=3)
+    assert (o.lambda_var, o.delta1) == (0.0, 0.5)
+    fc = vbc.resolve_args(args(env="3s_vs_4z", comm="full"), n_agents=3)
+    assert fc.lambda_var == 0.0 and fc.delta1 is None
+    assert vbc.resolve_args(args(comm="schednet"), n_agents=6).schednet_k == 3
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"lambda_var": -1.0}, "--lambda-var must be a finite number >= 0"),
+    ({"comm": "full", "delta2": 0.1}, "--delta1/--delta2 are VBC's thresholds; they need --comm vbc"),
+    ({"comm": "schednet", "schednet_k": 9}, "--schednet-k must be between 1 and the number of agents"),
+    ({"schednet_k": 1}, "--schednet-k needs --comm schednet"),
+    ({"batch_size": 0}, "--batch-size must be >= 1"),
+])
+def test_bad_settings_are_refused_clearly(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        vbc.resolve_args(args(**overrides), n_agents=3)
+
+
+def test_unknown_env_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="unknown env '4s_vs_4z'; known envs: .*3s_vs_4z"):
+        vbc.train(args(env="4s_vs_4z", run_dir=str(tmp_path)))
+
+
+# ----------------------------------------------------------------------------- runs
+
+def short_run(tmp_path, **overrides) -> str:
+    settings = dict(env="3m", total_timesteps=400, eval_interval=200, eval_episodes=4, num_envs=4, batch_size=4,
+                    train_every_episodes=2, run_dir=str(tmp_path), seed=3)
+    settings.update(overrides)
+    return vbc.train(args(**settings))
+
+
+def test_a_run_leaves_its_folder_behind(tmp_path):
+    run_dir = short_run(tmp_path)
+    assert os.path.basename(run_dir).startswith("3m__vbc__3__")
+    rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
+    assert [int(r["env_steps"]) for r in rows] == [0, 200, 400]
+    assert set(rows[0]) == set(vbc.METRIC_FIELDS)
+    for r in rows:
+        assert 0.0 <= float(r["win_rate"]) <= 1.0 and 0.0 <= float(r["beta"]) <= 1.0
+    saved = json.load(open(os.path.join(run_dir, "args.json")))
+    assert saved["env"] == "3m" and saved["lambda_var"] == vbc.FALLBACK_DEFAULTS[0]
+    assert any(f.startswith("events.out.tfevents") for f in os.listdir(run_dir))
+    assert os.path.isfile(os.path.join(run_dir, "checkpoint.pt"))
+    assert not os.path.exists(os.path.join(run_dir, "checkpoint.pt.tmp"))
+
+
+def test_same_seed_same_run(tmp_path):
+    a = short_run(tmp_path / "a", comm="schednet", mixer="qmix")
+    b = short_run(tmp_path / "b", comm="schednet", mixer="qmix")
+    rows = [list(csv.DictReader(open(os.path.join(d, "metrics.csv")))) for d in (a, b)]
+    drop = {"wall_time", "steps_per_second"}
+    assert [{k: v for k, v in r.items() if k not in drop} for r in rows[0]] == \
+           [{k: v for k, v in r.items() if k not in drop} for r in rows[1]]
+
+
+def test_resume_goes_on_from_the_checkpoint(tmp_path):
+    run_dir = short_run(tmp_path, total_timesteps=200)
+    resumed = vbc.train(args(resume=os.path.join(run_dir, "checkpoint.pt"), total_timesteps=400))
+    assert resumed == run_dir
+    rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
+    assert [int(r["env_steps"]) for r in rows] == [0, 200, 400]  # nothing repeated, nothing lost
+    payload = vbc.load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))
+    assert payload["progress"]["env_steps"] == 400 and len(payload["buffer"]["episodes"]) > 0
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        vbc.load_checkpoint(str(tmp_path / "nope.pt"))
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(ValueError, match="is corrupt or not a vbc.py checkpoint"):
+        vbc.train(args(resume=str(corrupt)))
+    run_dir = short_run(tmp_path, total_timesteps=200)
+    with pytest.raises(ValueError, match="is from env '3m', not '2s3z'"):
+        vbc.train(args(env="2s3z", resume=os.path.join(run_dir, "checkpoint.pt")))
