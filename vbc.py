@@ -132,6 +132,9 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     "2s3z": (4.0, 0.06, 0.002, 0.07, 0.004),
     "3s5z": (5.0, 0.06, 0.002, 0.07, 0.004),
     "MMM": (5.0, 0.06, 0.002, 0.07, 0.004),
+    # Tuned here (eval/evaluate.py on a trained model): Q values lie in [0, 1], the scout's
+    # message varies by ~0.02, the guessers' by ~0.0005.
+    "signal": (0.5, 0.5, 0.01, 0.5, 0.01),
 }
 FALLBACK_DEFAULTS = (2.0, 0.06, 0.002, 0.07, 0.004)  # any other env
 

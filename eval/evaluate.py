@@ -1,0 +1,104 @@
+"""Re-run a trained model's execution protocol with other thresholds: win rate and beta.
+
+    python eval/evaluate.py --checkpoint runs/3s_vs_4z__vbc__1__.../checkpoint.pt --delta1 0.1 --delta2 0.01
+    python eval/evaluate.py --checkpoint PATH --delta1 0 0.05 0.1 0.2 --delta2 0.001 0.01   # a grid
+    python eval/evaluate.py --checkpoint PATH --comm full        # the same model, always talking
+
+Prints one line per (delta1, delta2): test win rate, return and beta over ``--episodes``
+greedy episodes, played with the same seed for every setting so that the rows compare.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import envs  # noqa: E402
+import vbc  # noqa: E402
+from wrappers.comm_counter import CommCounter  # noqa: E402
+
+
+@dataclass
+class EvalArgs:
+    """Evaluate a vbc.py checkpoint under other communication settings."""
+
+    checkpoint: str
+    """path of a checkpoint.pt written by vbc.py"""
+    delta1: tuple[float, ...] = ()
+    """VBC request thresholds to try (default: the run's own)"""
+    delta2: tuple[float, ...] = ()
+    """VBC reply thresholds to try (default: the run's own)"""
+    comm: Literal["vbc", "full", "none", "schednet"] | None = None
+    """execute with another protocol than the run's (the network stays the same)"""
+    episodes: int = 100
+    """greedy episodes per setting"""
+    seed: int = 12345
+    """seed of the evaluation battles"""
+    cuda: bool = False
+    """run the network on the GPU when one is available"""
+
+
+def load_learner(path: str, device: torch.device) -> tuple[vbc.Learner, vbc.Args]:
+    """The learner saved in a checkpoint, with the run's settings."""
+    payload = vbc.load_checkpoint(path)
+    run_args = vbc.Args(**payload["args"])
+    dims = payload["dims"]
+    learner = vbc.Learner(run_args, dims["n_agents"], dims["obs_dim"], dims["state_dim"], dims["n_actions"], device)
+    learner.agent.load_state_dict(payload["agent"])
+    learner.mixer.load_state_dict(payload["mixer"])
+    learner.agent.eval()
+    return learner, run_args
+
+
+def evaluate_settings(eval_args: EvalArgs) -> list[dict[str, float]]:
+    if eval_args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {eval_args.episodes}")
+    for value in (*eval_args.delta1, *eval_args.delta2):
+        if math.isnan(value):
+            raise ValueError("thresholds must be numbers (inf and -inf are allowed), got nan")
+    device = torch.device("cuda" if eval_args.cuda and torch.cuda.is_available() else "cpu")
+    learner, run_args = load_learner(eval_args.checkpoint, device)
+    comm = eval_args.comm or run_args.comm
+    if comm != "vbc" and (eval_args.delta1 or eval_args.delta2):
+        raise ValueError(f"--delta1/--delta2 are VBC's thresholds; this evaluation runs --comm {comm}")
+    if comm == "vbc":
+        d1s = eval_args.delta1 or (run_args.delta1 if run_args.delta1 is not None else math.inf,)
+        d2s = eval_args.delta2 or (run_args.delta2 if run_args.delta2 is not None else -math.inf,)
+    else:
+        d1s, d2s = (None,), (None,)
+    env_name = run_args.env
+    k = run_args.schednet_k if run_args.schednet_k is not None else max(1, learner.n_agents // 2)
+    results = []
+    for d1 in d1s:
+        for d2 in d2s:
+            learner.args = dataclasses.replace(run_args, comm=comm, delta1=d1, delta2=d2, schednet_k=k)
+            env = CommCounter(envs.make(env_name, num_envs=eval_args.episodes, seed=eval_args.seed),
+                              seed=eval_args.seed)
+            result = vbc.evaluate(learner, env, eval_args.episodes, seed=eval_args.seed)
+            results.append({"delta1": d1, "delta2": d2, **result})
+    return results
+
+
+def main() -> None:
+    eval_args = tyro.cli(EvalArgs)
+    try:
+        results = evaluate_settings(eval_args)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
+    for r in results:
+        thresholds = "" if r["delta1"] is None else f"delta1 {r['delta1']:<8g} delta2 {r['delta2']:<8g} "
+        print(f"{thresholds}win rate {r['win_rate']:6.1%}  return {r['return']:6.2f}  beta {r['beta']:.4f}  "
+              f"length {r['episode_length']:.1f}")
+
+
+if __name__ == "__main__":
+    main()

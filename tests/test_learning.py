@@ -1,0 +1,48 @@
+"""Learning actually happens (a minute or two in all): small battles, and the signal game,
+which only communication can win."""
+
+import csv
+import os
+
+import pytest
+
+import vbc
+
+
+def curve(run_dir: str) -> list[dict[str, float]]:
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+@pytest.mark.parametrize("mixer", ["vdn", "qmix"])
+def test_vdn_and_qmix_learn_a_small_battle(tmp_path, mixer):
+    run_dir = vbc.train(vbc.Args(env="3m", comm="none", mixer=mixer, total_timesteps=60_000, eval_interval=20_000,
+                                 eval_episodes=32, epsilon_anneal_steps=20_000, run_dir=str(tmp_path), seed=1))
+    rows = curve(run_dir)
+    untrained, trained = rows[0], rows[-2:]
+    # Random-ish play returns about 3 of 20; focus-firing 3 marines return about 12.
+    assert max(r["return"] for r in trained) > 2 * untrained["return"]
+    assert max(r["win_rate"] for r in rows[1:]) > 0.0
+
+
+def signal_run(tmp_path, comm: str) -> dict[str, float]:
+    run_dir = vbc.train(vbc.Args(env="signal", comm=comm, total_timesteps=8_000, eval_interval=4_000,
+                                 eval_episodes=64, epsilon_anneal_steps=5_000, run_dir=str(tmp_path), seed=1))
+    return curve(run_dir)[-1]
+
+
+def test_full_communication_learns_the_signal_game(tmp_path):
+    final = signal_run(tmp_path, "full")
+    assert final["win_rate"] >= 0.9 and final["beta"] == 1.0
+
+
+def test_vbc_learns_the_signal_game_talking_far_less(tmp_path):
+    final = signal_run(tmp_path, "vbc")
+    assert final["win_rate"] >= 0.9
+    # Only the scout has something to say: ideally beta = 1/3 (2 of 6 ordered pairs).
+    assert final["beta"] < 0.6
+
+
+def test_without_communication_the_signal_game_is_lost(tmp_path):
+    final = signal_run(tmp_path, "none")
+    assert final["win_rate"] <= 0.1 and final["beta"] == 0.0
