@@ -56,8 +56,8 @@ class Args:
     """name of this experiment, part of the run folder's name"""
     seed: int = 1
     """seed of the environments, the network and the exploration"""
-    total_timesteps: int = 2_000_000
-    """environment steps to train for (summed over the parallel environments)"""
+    total_timesteps: int = 4_000_000
+    """environment steps to train for, summed over the parallel environments (3s_vs_4z: ~26 min on 2 cores)"""
     num_envs: int = 8
     """battles played side by side while collecting"""
     cuda: bool = False
@@ -121,19 +121,21 @@ class Args:
 
 
 # Per-scenario defaults: (lambda, VBC+VDN delta1, delta2, VBC+QMIX delta1, delta2).
-# The values are the authors' published ones for StarCraft II (poster and configs); the rows
-# without published thresholds borrow 3s_vs_4z's. Thresholds depend on the scale of the Q
-# values and have not yet been re-tuned for this simulator: use eval/evaluate.py to sweep them
-# on a trained model and override with --delta1/--delta2.
+# Thresholds depend on the scale of the Q values and of the messages, so they are tuned per
+# simulator: train, then sweep them on the saved model with eval/evaluate.py and keep the pair
+# with the lowest beta at the best win rate. Where a row says "authors'", the values are the
+# ones the authors published for StarCraft II (poster and configs; 3s_vs_4z's where they
+# published none) and have not been re-tuned here yet; override them with --delta1/--delta2.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
-    "3s_vs_4z": (2.0, 0.06, 0.002, 0.07, 0.004),
-    "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),
-    "6z_vs_24zerg": (5.0, 0.04, 0.023, 0.04, 0.019),
-    "2s3z": (4.0, 0.06, 0.002, 0.07, 0.004),
-    "3s5z": (5.0, 0.06, 0.002, 0.07, 0.004),
-    "MMM": (5.0, 0.06, 0.002, 0.07, 0.004),
-    # Tuned here (eval/evaluate.py on a trained model): Q values lie in [0, 1], the scout's
-    # message varies by ~0.02, the guessers' by ~0.0005.
+    # VBC+VDN tuned here: seed 1, 4M steps, 128 test episodes: delta2 3e-4 wins 97.7% at
+    # beta 0.050 (full communication 95.3% at 0.967; none 89.8%). VBC+QMIX: authors'.
+    "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 0.004),
+    "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),  # authors'
+    "6z_vs_24zerg": (5.0, 0.04, 0.023, 0.04, 0.019),  # authors'
+    "2s3z": (4.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
+    "3s5z": (5.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
+    "MMM": (5.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
+    # Tuned here: Q values lie in [0, 1]; the scout's message varies by ~0.02, the guessers' by ~0.0005.
     "signal": (0.5, 0.5, 0.01, 0.5, 0.01),
 }
 FALLBACK_DEFAULTS = (2.0, 0.06, 0.002, 0.07, 0.004)  # any other env

@@ -3,6 +3,7 @@
     python eval/evaluate.py --checkpoint runs/3s_vs_4z__vbc__1__.../checkpoint.pt --delta1 0.1 --delta2 0.01
     python eval/evaluate.py --checkpoint PATH --delta1 0 0.05 0.1 0.2 --delta2 0.001 0.01   # a grid
     python eval/evaluate.py --checkpoint PATH --comm full        # the same model, always talking
+    python eval/evaluate.py --checkpoint PATH --drop-prob 0.3    # 30% of the replies are lost
 
 Prints one line per (delta1, delta2): test win rate, return and beta over ``--episodes``
 greedy episodes, played with the same seed for every setting so that the rows compare.
@@ -41,6 +42,8 @@ class EvalArgs:
     """execute with another protocol than the run's (the network stays the same)"""
     episodes: int = 100
     """greedy episodes per setting"""
+    drop_prob: float = 0.0
+    """probability that each reply is lost on the way (a robustness run); lost replies still count in beta"""
     seed: int = 12345
     """seed of the evaluation battles"""
     cuda: bool = False
@@ -82,7 +85,7 @@ def evaluate_settings(eval_args: EvalArgs) -> list[dict[str, float]]:
         for d2 in d2s:
             learner.args = dataclasses.replace(run_args, comm=comm, delta1=d1, delta2=d2, schednet_k=k)
             env = CommCounter(envs.make(env_name, num_envs=eval_args.episodes, seed=eval_args.seed),
-                              seed=eval_args.seed)
+                              drop_prob=eval_args.drop_prob, seed=eval_args.seed)
             result = vbc.evaluate(learner, env, eval_args.episodes, seed=eval_args.seed)
             results.append({"delta1": d1, "delta2": d2, **result})
     return results

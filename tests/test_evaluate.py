@@ -36,6 +36,15 @@ def test_the_runs_own_thresholds_by_default_and_other_protocols(signal_checkpoin
     assert none[0]["beta"] == 0.0
 
 
+def test_lost_replies_hurt_the_guessers_but_still_count(signal_checkpoint):
+    kept = ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, episodes=32))[0]
+    lossy = ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, episodes=32, drop_prob=1.0))[0]
+    assert lossy["beta"] == kept["beta"]  # sent, then lost
+    assert lossy["win_rate"] < kept["win_rate"]
+    with pytest.raises(ValueError, match=r"drop_prob must be in \[0, 1\]"):
+        ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, drop_prob=1.5))
+
+
 def test_bad_requests_are_clear_errors(signal_checkpoint, tmp_path):
     with pytest.raises(ValueError, match="--delta1/--delta2 are VBC's thresholds; this evaluation runs --comm full"):
         ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, comm="full", delta1=(0.1,)))
