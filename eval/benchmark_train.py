@@ -110,28 +110,24 @@ def gru_ratio(env_name: str, episodes: list[dict], seconds: float) -> tuple[floa
     last = torch.cat([torch.zeros_like(actions[:, :1]), actions], 1)
     inputs = vbc.agent_inputs(obs, last, env.n_actions, args)
     B, T, N, _ = inputs.shape
+    # The GRU's input sequences [B*N, T, H], as the agent network makes them.
+    x = torch.relu(agent.fc_in(inputs)).permute(0, 2, 1, 3).reshape(B * N, T, -1).detach().requires_grad_()
 
-    def sequence():
-        local_q, messages, _, _ = agent(inputs)
-        (local_q.sum() + messages.sum()).backward()
-
-    def stepwise():
-        x = torch.relu(agent.fc_in(inputs)).permute(0, 2, 1, 3).reshape(B * N, T, -1)
-        h = torch.zeros(B * N, agent.hidden_dim)
-        outs = []
-        for t in range(T):
-            h = cell(x[:, t], h)
-            outs.append(h)
-        c = torch.stack(outs, 1).reshape(B, N, T, -1).permute(0, 2, 1, 3)
-        (agent.fc_q(c).sum() + agent.encoder(c).sum()).backward()
-
-    with torch.no_grad():  # both ways compute the same thing
-        x = torch.relu(agent.fc_in(inputs)).permute(0, 2, 1, 3).reshape(B * N, T, -1)
+    def unroll() -> torch.Tensor:
         h, outs = torch.zeros(B * N, agent.hidden_dim), []
         for t in range(T):
             h = cell(x[:, t], h)
             outs.append(h)
-        torch.testing.assert_close(torch.stack(outs, 1), agent.gru(x)[0], atol=1e-5, rtol=1e-4)
+        return torch.stack(outs, 1)
+
+    def sequence():
+        agent.gru(x)[0].sum().backward()
+
+    def stepwise():
+        unroll().sum().backward()
+
+    with torch.no_grad():  # both ways compute the same thing
+        torch.testing.assert_close(unroll(), agent.gru(x)[0], atol=1e-5, rtol=1e-4)
     return 1000 * time_it(sequence, seconds), 1000 * time_it(stepwise, seconds)
 
 
@@ -149,7 +145,7 @@ def main() -> None:
         print(f"learning ({mixer}): {gradient_step_ms(a.env, mixer, episodes, a.seconds):.1f} ms per gradient step "
               f"at batch 32")
     seq, step = gru_ratio(a.env, episodes, a.seconds)
-    print(f"recurrent part, forward + backward, batch 32: whole-sequence GRU {seq:.1f} ms, "
+    print(f"recurrent part (GRU only), forward + backward, batch 32: whole-sequence GRU {seq:.1f} ms, "
           f"GRUCell unroll {step:.1f} ms: {step / seq:.1f}x faster")
 
 
