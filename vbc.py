@@ -127,9 +127,10 @@ class Args:
 # ones the authors published for StarCraft II (poster and configs; 3s_vs_4z's where they
 # published none) and have not been re-tuned here yet; override them with --delta1/--delta2.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
-    # VBC+VDN tuned here: seed 1, 4M steps, 128 test episodes: delta2 3e-4 wins 97.7% at
-    # beta 0.050 (full communication 95.3% at 0.967; none 89.8%). VBC+QMIX: authors'.
-    "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 0.004),
+    # Tuned here (seed 1, 4M steps, 128 test episodes). VBC+VDN: delta2 3e-4 wins 97.7% at
+    # beta 0.050 (full communication 95.3% at 0.967; none 89.8%). VBC+QMIX: delta2 1e-4 wins
+    # 98.4% at beta 0.086 (full 98.4% at 0.932; none 95.3%).
+    "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
     "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),  # authors'
     "6z_vs_24zerg": (5.0, 0.04, 0.023, 0.04, 0.019),  # authors'
     "2s3z": (4.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
