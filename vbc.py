@@ -133,7 +133,10 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
     "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),  # authors'
     "6z_vs_24zerg": (5.0, 0.04, 0.023, 0.04, 0.019),  # authors'
-    "2s3z": (4.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
+    # VBC+VDN preliminary (a 2M-step model that wins only ~25%): delta2 1e-4 wins 32.8% at beta
+    # 0.050 against full communication's 36.7% at 0.588; the SC2 value 0.002 never replies.
+    # lambda: authors'; VBC+QMIX: 3s_vs_4z's.
+    "2s3z": (4.0, 0.06, 1e-4, 0.07, 1e-4),
     "3s5z": (5.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
     "MMM": (5.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
     # Tuned here: Q values lie in [0, 1]; the scout's message varies by ~0.02, the guessers' by ~0.0005.
