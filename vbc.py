@@ -553,7 +553,8 @@ def load_checkpoint(path: str) -> dict:
 
 
 def make_run_dir(args: Args) -> str:
-    name = f"{envs.canonical_name(args.env)}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    env_name = envs.canonical_name(args.env).replace(":", "_").replace("/", "_")
+    name = f"{env_name}__{args.exp_name}__{args.seed}__{int(time.time())}"
     path = os.path.join(args.run_dir, name)
     os.makedirs(path, exist_ok=False)
     return path

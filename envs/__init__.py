@@ -10,6 +10,7 @@ The interface (see ``envs.combat.CombatEnv`` for the full contract)::
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 from envs.combat import ALIASES, SCENARIOS, CombatEnv
@@ -25,6 +26,8 @@ def names() -> list[str]:
 
 def canonical_name(name: str) -> str:
     """The env's own name for ``name`` (aliases such as "corridor" resolved); a ValueError if unknown."""
+    if ":" in name:  # a user's factory, "package.module:function"
+        return name
     if name not in names():
         raise ValueError(f"unknown env {name!r}; known envs: {', '.join(names())}")
     return ALIASES.get(name, name)
@@ -33,6 +36,35 @@ def canonical_name(name: str) -> str:
 def make(name: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -> CombatEnv | SignalEnv:
     """A batched env of ``num_envs`` copies of ``name``; a ValueError lists the known names."""
     canonical_name(name)
+    if ":" in name:
+        return make_from_factory(name, num_envs, seed, **kwargs)
     if name in OTHER_ENVS:
         return OTHER_ENVS[name](num_envs=num_envs, seed=seed, **kwargs)
     return CombatEnv(name, num_envs=num_envs, seed=seed, **kwargs)
+
+
+def make_from_factory(spec: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -> Any:
+    """A user's env from ``"package.module:function"``.
+
+    ``function()`` (called with ``kwargs``) returns either a PettingZoo ParallelEnv, which is
+    then made ``num_envs`` times and batched by ``wrappers.pettingzoo_adapter``, or an object
+    that already has the batched-env interface (``num_envs``, ``reset``, ``step``, ...), used
+    as it is.
+    """
+    module_name, _, attr = spec.partition(":")
+    try:
+        factory = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as error:
+        raise ValueError(f"cannot load env factory {spec!r}: {error}") from None
+    made = factory(**kwargs)
+    if hasattr(made, "possible_agents"):
+        from wrappers.pettingzoo_adapter import PettingZooBatchEnv
+
+        made.close()
+        return PettingZooBatchEnv(lambda: factory(**kwargs), num_envs=num_envs, seed=seed)
+    needed = ("num_envs", "n_agents", "n_actions", "obs_dim", "state_dim", "reset", "step")
+    missing = [n for n in needed if not hasattr(made, n)]
+    if missing:
+        raise ValueError(f"env factory {spec!r} returned {type(made).__name__}, which is neither a PettingZoo "
+                         f"ParallelEnv nor a batched env (it lacks {', '.join(missing)})")
+    return made
