@@ -490,7 +490,7 @@ def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int) -> di
     last = np.zeros((E, env.n_agents), dtype=np.int64)
     active = np.ones(E, dtype=bool)
     returns, won, beta, lengths = np.zeros(E), np.zeros(E, dtype=bool), np.zeros(E), np.zeros(E)
-    traces: list[np.ndarray] = []
+    extra: dict[str, np.ndarray] = {}  # an env's own per-episode metrics (e.g. navigation's distance)
     while active.any():
         local_q, messages, importance, h, alive = learner.act_step(obs, avail, last, h)
         if args.comm == "none":
@@ -506,14 +506,19 @@ def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int) -> di
         won |= finished & info["won"]
         beta[finished] = info["beta"][finished]
         lengths[finished] = info["episode_length"][finished]
-        for e in np.flatnonzero(finished):
-            traces.append(env.last_episode_g[e].copy())
+        for key, values in info.items():
+            if key.startswith("episode_") and key not in COUNTER_KEYS:
+                extra.setdefault(key[len("episode_"):], np.zeros(E))[finished] = values[finished]
         active &= ~done
         last = np.where(done[:, None], 0, actions)
         h = h.view(E, env.n_agents, -1).masked_fill(torch.as_tensor(done, device=learner.device)[:, None, None], 0.0)
         h = h.view(E * env.n_agents, -1)
     return {"win_rate": float(won[:episodes].mean()), "return": float(returns[:episodes].mean()),
-            "beta": float(beta[:episodes].mean()), "episode_length": float(lengths[:episodes].mean())}
+            "beta": float(beta[:episodes].mean()), "episode_length": float(lengths[:episodes].mean()),
+            **{k: float(v[:episodes].mean()) for k, v in extra.items()}}
+
+
+COUNTER_KEYS = ("episode_length", "episode_comm_bytes", "episode_requests")
 
 
 # ----------------------------------------------------------------------------- runs: folders, checkpoints
@@ -651,11 +656,13 @@ def train(args: Args) -> str:
                "wall_time": wall, "steps_per_second": sps}
         with open(metrics_path, "a", newline="") as f:
             csv.writer(f).writerow([row[k] for k in METRIC_FIELDS])
-        for k, v in row.items():
+        env_metrics = {k: v for k, v in result.items() if k not in ("win_rate", "return", "beta", "episode_length")}
+        for k, v in {**row, **env_metrics}.items():
             writer.add_scalar(f"charts/{k}", v, progress["env_steps"])
         bar.write(f"step {progress['env_steps']:>9,}  episodes {progress['episodes']:>6,}  "
                   f"win {result['win_rate']:6.1%}  return {result['return']:5.2f}  beta {result['beta']:.3f}  "
-                  f"td {progress['td_loss']:.4f}  eps {row['epsilon']:.3f}  {sps:,.0f} steps/s")
+                  f"td {progress['td_loss']:.4f}  eps {row['epsilon']:.3f}  {sps:,.0f} steps/s"
+                  + "".join(f"  {k} {v:.3f}" for k, v in env_metrics.items()))
         progress["last_eval"] = progress["env_steps"]
         progress["wall_time"] = wall
         if args.save_model:

@@ -19,6 +19,15 @@ from envs.signal import SignalEnv
 OTHER_ENVS = {"signal": SignalEnv}  # tiny envs of this project's own, for tests and teaching
 
 
+def _navigation(**kwargs: Any) -> Any:
+    from envs.navigation import NavigationEnv  # imported on demand: mpe2 loads pygame
+
+    return NavigationEnv(**kwargs)
+
+
+OTHER_ENVS["navigation"] = _navigation
+
+
 def names() -> list[str]:
     """Every name ``make`` accepts."""
     return list(SCENARIOS) + list(ALIASES) + list(OTHER_ENVS)

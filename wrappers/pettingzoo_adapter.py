@@ -91,6 +91,8 @@ class PettingZooBatchEnv:
         self._state = np.zeros((self.num_envs, self.state_dim), dtype=np.float32)
         self._avail = np.zeros((self.num_envs, self.n_agents, self.n_actions), dtype=bool)
         self._steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._episode_metrics: dict[str, np.ndarray] = {}
+        self._metric_reduce: dict[str, str] = {}
         self.reset(seed)
 
     @staticmethod
@@ -115,6 +117,8 @@ class PettingZooBatchEnv:
     def _reset_env(self, e: int) -> None:
         observations, infos = self.envs[e].reset(seed=int(self._rng.integers(2**31 - 1)))
         self._steps[e] = 0
+        for total in self._episode_metrics.values():
+            total[e] = 0.0
         self._write(e, observations, infos, set(self.envs[e].agents))
 
     def _write(self, e: int, observations: dict, infos: dict, present: set[str]) -> None:
@@ -147,6 +151,11 @@ class PettingZooBatchEnv:
         else:
             self._state[e] = self._obs[e].ravel()
 
+    # Per-step metrics of an env (override): name -> (value, "mean" or "sum" over the episode).
+    # Each is reported per step in info[name] and, where an episode ended, as info["episode_" + name].
+    def step_metrics(self, env: Any) -> dict[str, tuple[float, str]]:
+        return {}
+
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs, self.n_agents):
@@ -164,6 +173,7 @@ class PettingZooBatchEnv:
         reward = np.zeros(E, dtype=np.float32)
         done, truncated, won = np.zeros(E, bool), np.zeros(E, bool), np.zeros(E, bool)
         final_obs, final_state, final_avail = self._obs.copy(), self._state.copy(), self._avail.copy()
+        metrics: dict[str, np.ndarray] = {}
         for e, env in enumerate(self.envs):
             acting = [a for a in self.agents if a in env.agents]
             joint = {a: int(actions[e, self.agents.index(a)]) for a in acting}
@@ -171,6 +181,14 @@ class PettingZooBatchEnv:
             values = [float(rewards.get(a, 0.0)) for a in acting]
             reward[e] = (np.mean(values) if self.team_reward == "mean" else np.sum(values)) if values else 0.0
             self._steps[e] += 1
+            for name, (value, how) in self.step_metrics(env).items():
+                if name not in metrics:
+                    metrics[name] = np.zeros(E)
+                    metrics["episode_" + name] = np.full(E, np.nan)
+                metrics[name][e] = value
+                total = self._episode_metrics.setdefault(name, np.zeros(E))
+                total[e] += value
+                self._metric_reduce[name] = how
             won[e] = any(bool((infos.get(a) or {}).get("won", False)) for a in acting)
             # The episode's last frame holds every agent that acted; the next step's, those still in.
             self._write(e, observations, infos, set(acting))
@@ -179,9 +197,13 @@ class PettingZooBatchEnv:
             if not env.agents:
                 done[e] = True
                 truncated[e] = any(bool(truncations.get(a, False)) for a in acting)
+                for name, total in self._episode_metrics.items():
+                    n = self._steps[e] if self._metric_reduce[name] == "mean" else 1
+                    metrics["episode_" + name][e] = total[e] / n
+                    total[e] = 0.0
         info = {"won": won, "truncated": truncated, "terminated": done & ~truncated,
                 "episode_length": self._steps.copy(), "final_obs": final_obs, "final_state": final_state,
-                "final_avail": final_avail}
+                "final_avail": final_avail, **metrics}
         for e in np.flatnonzero(done):
             self._reset_env(e)
         return self._obs.copy(), self._state.copy(), self._avail.copy(), reward, done, info
