@@ -51,7 +51,7 @@ class Args:
     """Train VBC (or a baseline) on a multi-agent battle and report win rate and beta."""
 
     env: Annotated[str, tyro.conf.arg(aliases=("--env-id",))] = "3s_vs_4z"
-    """scenario to train on (see envs.names())"""
+    """env to train on: a scenario (envs.names()), navigation, signal, or a user's package.module:factory"""
     exp_name: str = "vbc"
     """name of this experiment, part of the run folder's name"""
     seed: int = 1
