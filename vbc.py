@@ -52,6 +52,8 @@ class Args:
 
     env: Annotated[str, tyro.conf.arg(aliases=("--env-id",))] = "3s_vs_4z"
     """env to train on: a scenario (envs.names()), navigation, signal, or a user's package.module:factory"""
+    env_kwargs: str = "{}"
+    """options of the env as JSON, e.g. '{"team": "prey"}' for predator_prey or '{"n_agents": 3}' for navigation"""
     exp_name: str = "vbc"
     """name of this experiment, part of the run folder's name"""
     seed: int = 1
@@ -565,6 +567,16 @@ def make_run_dir(args: Args) -> str:
     return path
 
 
+def parse_env_kwargs(text: str) -> dict:
+    try:
+        kwargs = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"--env-kwargs must be a JSON object, e.g. '{{\"team\": \"prey\"}}' ({error})") from None
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object, got {text!r}")
+    return kwargs
+
+
 def epsilon_at(args: Args, step: int) -> float:
     frac = min(step / args.epsilon_anneal_steps, 1.0)
     return args.epsilon_start + frac * (args.epsilon_finish - args.epsilon_start)
@@ -589,9 +601,10 @@ def train(args: Args) -> str:
                                                                                    saved.total_timesteps))
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
     rng = seed_everything(args.seed)
-    env = envs.make(args.env, num_envs=args.num_envs, seed=args.seed)
+    env_kwargs = parse_env_kwargs(args.env_kwargs)
+    env = envs.make(args.env, num_envs=args.num_envs, seed=args.seed, **env_kwargs)
     args = resolve_args(args, env.n_agents)
-    eval_env = CommCounter(envs.make(args.env, num_envs=args.eval_episodes, seed=args.seed + 10_000),
+    eval_env = CommCounter(envs.make(args.env, num_envs=args.eval_episodes, seed=args.seed + 10_000, **env_kwargs),
                            seed=args.seed)
     dims = {"n_agents": env.n_agents, "obs_dim": env.obs_dim, "state_dim": env.state_dim, "n_actions": env.n_actions}
     learner = Learner(args, env.n_agents, env.obs_dim, env.state_dim, env.n_actions, device)

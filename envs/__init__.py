@@ -25,7 +25,14 @@ def _navigation(**kwargs: Any) -> Any:
     return NavigationEnv(**kwargs)
 
 
+def _predator_prey(**kwargs: Any) -> Any:
+    from envs.predator_prey import PredatorPreyEnv
+
+    return PredatorPreyEnv(**kwargs)
+
+
 OTHER_ENVS["navigation"] = _navigation
+OTHER_ENVS["predator_prey"] = _predator_prey
 
 
 def names() -> list[str]:

@@ -84,7 +84,8 @@ def evaluate_settings(eval_args: EvalArgs) -> list[dict[str, float]]:
     for d1 in d1s:
         for d2 in d2s:
             learner.args = dataclasses.replace(run_args, comm=comm, delta1=d1, delta2=d2, schednet_k=k)
-            env = CommCounter(envs.make(env_name, num_envs=eval_args.episodes, seed=eval_args.seed),
+            env = CommCounter(envs.make(env_name, num_envs=eval_args.episodes, seed=eval_args.seed,
+                                        **vbc.parse_env_kwargs(run_args.env_kwargs)),
                               drop_prob=eval_args.drop_prob, seed=eval_args.seed)
             result = vbc.evaluate(learner, env, eval_args.episodes, seed=eval_args.seed)
             results.append({"delta1": d1, "delta2": d2, **result})
