@@ -559,6 +559,61 @@ def load_checkpoint(path: str) -> dict:
     return payload
 
 
+def load_learner(path: str, device: torch.device | None = None) -> tuple[Learner, Args]:
+    """The networks saved in a checkpoint, with the run's settings, ready to act."""
+    payload = load_checkpoint(path)
+    run_args = Args(**payload["args"])
+    dims = payload["dims"]
+    learner = Learner(run_args, dims["n_agents"], dims["obs_dim"], dims["state_dim"], dims["n_actions"],
+                      device or torch.device("cpu"))
+    learner.agent.load_state_dict(payload["agent"])
+    learner.mixer.load_state_dict(payload["mixer"])
+    learner.agent.eval()
+    return learner, run_args
+
+
+class GreedyPolicy:
+    """A saved model playing greedily, communicating as its method does at execution: for
+    using a trained team as an opponent (predator-prey) or in scripted matches.
+
+    ``act(obs [E, N, O], avail [E, N, A]) -> actions [E, N]``; ``reset(done [E])`` clears the
+    memory of finished episodes.
+    """
+
+    def __init__(self, path: str, num_envs: int, n_agents: int, obs_dim: int, n_actions: int):
+        self.learner, self.args = load_learner(path)
+        dims = (self.learner.n_agents, self.learner.agent.fc_in.in_features, self.learner.n_actions)
+        expected = (n_agents, input_dim(obs_dim, n_agents, n_actions, self.args), n_actions)
+        if dims != expected:
+            raise ValueError(f"checkpoint {path!r} was trained with {dims[0]} agents and {dims[2]} actions on other "
+                             f"observations; this team has {n_agents} agents, {n_actions} actions, obs size {obs_dim}")
+        if self.args.comm == "schednet" and self.args.schednet_k is None:
+            self.args = dataclasses.replace(self.args, schednet_k=max(1, n_agents // 2))
+        self.num_envs, self.n_agents = num_envs, n_agents
+        self.reset(np.ones(num_envs, dtype=bool))
+
+    def reset(self, done: np.ndarray) -> None:
+        if not hasattr(self, "h"):
+            self.h = torch.zeros(self.num_envs * self.n_agents, self.args.hidden_dim)
+            self.last = np.zeros((self.num_envs, self.n_agents), dtype=np.int64)
+        h = self.h.view(self.num_envs, self.n_agents, -1)
+        h[torch.as_tensor(done)] = 0.0
+        self.last[done] = 0
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, avail: np.ndarray) -> np.ndarray:
+        local_q, messages, importance, self.h, alive = self.learner.act_step(obs, avail, self.last, self.h)
+        if self.args.comm == "none":
+            q = local_q
+            self.last_replies = np.zeros((*avail.shape[:2], avail.shape[1]), dtype=bool)
+        else:
+            replies, _ = execution_pairs(self.args, local_q, messages, importance, avail, alive)
+            q = combine(local_q, messages, replies)
+            self.last_replies = replies.cpu().numpy()  # who talked this step, for counting beta
+        self.last = epsilon_greedy(q, avail, 0.0, None)
+        return self.last
+
+
 def make_run_dir(args: Args) -> str:
     env_name = envs.canonical_name(args.env).replace(":", "_").replace("/", "_")
     name = f"{env_name}__{args.exp_name}__{args.seed}__{int(time.time())}"

@@ -4,7 +4,8 @@ One team learns; the other is played by a heuristic: predators chase the nearest
 flee the nearest predator (and turn back towards the centre near the edge, where mpe2 starts
 to penalise them). ``PredatorPreyEnv(team="predators")`` (the default) trains the predators
 against heuristic prey; ``team="prey"`` the other way round (on the command line:
-``--env predator_prey --env-kwargs '{"team": "prey"}'``).
+``--env predator_prey --env-kwargs '{"team": "prey"}'``). ``opponent`` may instead name a
+vbc.py checkpoint trained on the other team (any method), which then plays it greedily.
 
 The learning team's reward is the mean of its agents' mpe2 rewards (predators: +10 each per
 catch, shared; prey: -10 per catch and the boundary penalty). ``info["catches"]`` counts the
@@ -49,7 +50,7 @@ class TeamView(ParallelEnv):
     metadata = {"name": "predator_prey_team_v0"}
 
     def __init__(self, team: str = "predators", n_predators: int = 3, n_prey: int = 3, n_obstacles: int = 2,
-                 max_cycles: int = 25) -> None:
+                 max_cycles: int = 25, opponent: str = "heuristic") -> None:
         if team not in TEAMS:
             raise ValueError(f"team must be one of {TEAMS}, got {team!r}")
         from mpe2 import simple_tag_v3  # imported on demand: mpe2 loads pygame
@@ -65,6 +66,15 @@ class TeamView(ParallelEnv):
         self.opponents = [a for a, m in zip(self.all_agents, mine, strict=True) if not m]
         self.agents: list[str] = []
         self.state_space = self.inner.state_space
+        self.opponent_policy = None
+        if opponent != "heuristic":  # a saved model of any method plays the other team
+            import vbc
+
+            obs_dim = max(int(np.prod(self.inner.observation_space(a).shape)) for a in self.opponents)
+            self.opponent_policy = vbc.GreedyPolicy(opponent, num_envs=1, n_agents=len(self.opponents),
+                                                    obs_dim=obs_dim, n_actions=5)
+            self._opponent_obs_dim = obs_dim
+        self._observations: dict = {}
 
     def observation_space(self, agent: str) -> Any:
         return self.inner.observation_space(agent)
@@ -77,19 +87,35 @@ class TeamView(ParallelEnv):
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         observations, infos = self.inner.reset(seed=seed, options=options)
+        self._observations = observations
+        if self.opponent_policy is not None:
+            self.opponent_policy.reset(np.ones(1, dtype=bool))
         self.agents = [a for a in self.possible_agents if a in self.inner.agents]
         return {a: observations[a] for a in self.agents}, {a: infos.get(a, {}) for a in self.agents}
 
     def step(self, actions: dict[str, int]) -> tuple[dict, dict, dict, dict, dict]:
-        heuristic = heuristic_actions(self.positions(), self._is_predator)
-        joint = {a: int(heuristic[k]) for k, a in enumerate(self.all_agents) if a in self.opponents
-                 and a in self.inner.agents}
+        joint = dict(zip(self.opponents, self.opponent_actions(), strict=True))
+        joint = {a: action for a, action in joint.items() if a in self.inner.agents}
         joint.update(actions)
         observations, rewards, terminations, truncations, infos = self.inner.step(joint)
+        self._observations = observations
         acting = list(self.agents)
         self.agents = [a for a in self.possible_agents if a in self.inner.agents]
         pick = lambda d: {a: d[a] for a in acting if a in d}  # noqa: E731
         return pick(observations), pick(rewards), pick(terminations), pick(truncations), pick(infos)
+
+    def opponent_actions(self) -> list[int]:
+        """The other team's actions now: the heuristic's, or the saved model's."""
+        if self.opponent_policy is None:
+            heuristic = heuristic_actions(self.positions(), self._is_predator)
+            return [int(heuristic[self.all_agents.index(a)]) for a in self.opponents]
+        obs = np.zeros((1, len(self.opponents), self._opponent_obs_dim), dtype=np.float32)
+        for k, a in enumerate(self.opponents):
+            if a in self._observations:
+                flat = np.asarray(self._observations[a], dtype=np.float32).ravel()
+                obs[0, k, : flat.size] = flat
+        avail = np.ones((1, len(self.opponents), 5), dtype=bool)
+        return [int(x) for x in self.opponent_policy.act(obs, avail)[0]]
 
     def state(self) -> np.ndarray:
         return self.inner.state()
@@ -109,11 +135,11 @@ class PredatorPreyEnv(PettingZooBatchEnv):
     """``num_envs`` predator-prey games, one team learning (see the module docstring)."""
 
     def __init__(self, num_envs: int = 1, seed: int | None = None, team: str = "predators", n_predators: int = 3,
-                 n_prey: int = 3, n_obstacles: int = 2, max_cycles: int = 25) -> None:
+                 n_prey: int = 3, n_obstacles: int = 2, max_cycles: int = 25, opponent: str = "heuristic") -> None:
         if team not in TEAMS:
             raise ValueError(f"team must be one of {TEAMS}, got {team!r}")
-        super().__init__(lambda: TeamView(team, n_predators, n_prey, n_obstacles, max_cycles), num_envs=num_envs,
-                         seed=seed, team_reward="mean", episode_limit=max_cycles)
+        super().__init__(lambda: TeamView(team, n_predators, n_prey, n_obstacles, max_cycles, opponent),
+                         num_envs=num_envs, seed=seed, team_reward="mean", episode_limit=max_cycles)
 
     def step_metrics(self, env: TeamView) -> dict[str, tuple[float, str]]:
         world = env.inner.unwrapped.world

@@ -50,18 +50,6 @@ class EvalArgs:
     """run the network on the GPU when one is available"""
 
 
-def load_learner(path: str, device: torch.device) -> tuple[vbc.Learner, vbc.Args]:
-    """The learner saved in a checkpoint, with the run's settings."""
-    payload = vbc.load_checkpoint(path)
-    run_args = vbc.Args(**payload["args"])
-    dims = payload["dims"]
-    learner = vbc.Learner(run_args, dims["n_agents"], dims["obs_dim"], dims["state_dim"], dims["n_actions"], device)
-    learner.agent.load_state_dict(payload["agent"])
-    learner.mixer.load_state_dict(payload["mixer"])
-    learner.agent.eval()
-    return learner, run_args
-
-
 def evaluate_settings(eval_args: EvalArgs) -> list[dict[str, float]]:
     if eval_args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {eval_args.episodes}")
@@ -69,7 +57,7 @@ def evaluate_settings(eval_args: EvalArgs) -> list[dict[str, float]]:
         if math.isnan(value):
             raise ValueError("thresholds must be numbers (inf and -inf are allowed), got nan")
     device = torch.device("cuda" if eval_args.cuda and torch.cuda.is_available() else "cpu")
-    learner, run_args = load_learner(eval_args.checkpoint, device)
+    learner, run_args = vbc.load_learner(eval_args.checkpoint, device)
     comm = eval_args.comm or run_args.comm
     if comm != "vbc" and (eval_args.delta1 or eval_args.delta2):
         raise ValueError(f"--delta1/--delta2 are VBC's thresholds; this evaluation runs --comm {comm}")

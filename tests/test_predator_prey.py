@@ -67,3 +67,34 @@ def test_the_batched_env_and_a_short_run(tmp_path):
         envs.make("predator_prey", team="wolves")
     with pytest.raises(ValueError, match="--env-kwargs must be a JSON object"):
         vbc.train(vbc.Args(env="predator_prey", env_kwargs="team=prey", run_dir=str(tmp_path)))
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory) -> dict[str, str]:
+    out = {}
+    for team in ("predators", "prey"):
+        run_dir = vbc.train(vbc.Args(env="predator_prey", env_kwargs=f'{{"team": "{team}"}}', comm="vbc",
+                                     total_timesteps=100, eval_interval=100, eval_episodes=2, num_envs=2,
+                                     batch_size=2, train_every_episodes=1,
+                                     run_dir=str(tmp_path_factory.mktemp(team))))
+        out[team] = os.path.join(run_dir, "checkpoint.pt")
+    return out
+
+
+def test_matches_between_models_and_heuristics(checkpoints):
+    from eval import predator_prey_match as pp
+
+    reference = pp.match(pp.MatchArgs(episodes=3))
+    assert reference["normalized_score"] == pytest.approx(1.0)
+    both = pp.match(pp.MatchArgs(predators=checkpoints["predators"], prey=checkpoints["prey"], episodes=3))
+    assert both["reference_catches"] == reference["catches"]  # the same episodes
+    assert 0.0 <= both["beta_predators"] <= 1.0 and 0.0 <= both["beta_prey"] <= 1.0
+    assert both["normalized_score"] == pytest.approx(both["catches"] / reference["catches"])
+    # A saved team as the opponent inside the training env.
+    env = envs.make("predator_prey", num_envs=1, seed=0, opponent=checkpoints["prey"])
+    env.step(np.zeros((1, 3), dtype=np.int64))
+
+
+def test_a_model_of_the_wrong_team_is_refused(checkpoints):
+    with pytest.raises(ValueError, match="was trained with .* on other observations"):
+        TeamView(team="predators", opponent=checkpoints["predators"])
