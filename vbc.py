@@ -463,6 +463,25 @@ class Learner:
         return local_q[:, 0], messages[:, 0] * alive.unsqueeze(-1), importance[:, 0], h, alive
 
 
+def forget_finished(h: torch.Tensor, done: np.ndarray, n_agents: int) -> torch.Tensor:
+    """GRU states [E*N, H] with those of the envs whose episode just ended set to zero."""
+    finished = torch.as_tensor(done, device=h.device)[:, None, None]
+    return h.view(len(done), n_agents, -1).masked_fill(finished, 0.0).view(len(done) * n_agents, -1)
+
+
+def finished_episode(steps: list[tuple], info: dict, e: int) -> dict[str, np.ndarray]:
+    """A buffer entry from an env's (obs, state, avail, action, reward) steps and the info of
+    the step that ended it (whose final_* frame is the one to bootstrap from)."""
+    return {
+        "obs": np.stack([s[0] for s in steps] + [info["final_obs"][e]]),
+        "state": np.stack([s[1] for s in steps] + [info["final_state"][e]]),
+        "avail": np.stack([s[2] for s in steps] + [info["final_avail"][e]]),
+        "actions": np.stack([s[3] for s in steps]),
+        "reward": np.array([s[4] for s in steps], dtype=np.float32),
+        "terminated": bool(info["terminated"][e]),
+    }
+
+
 def epsilon_greedy(q: torch.Tensor, avail: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
     """Greedy over available actions, or with probability epsilon a uniform available one."""
     greedy = q.masked_fill(~torch.as_tensor(avail, device=q.device), -torch.inf).argmax(-1).cpu().numpy()
@@ -513,8 +532,7 @@ def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int) -> di
                 extra.setdefault(key[len("episode_"):], np.zeros(E))[finished] = values[finished]
         active &= ~done
         last = np.where(done[:, None], 0, actions)
-        h = h.view(E, env.n_agents, -1).masked_fill(torch.as_tensor(done, device=learner.device)[:, None, None], 0.0)
-        h = h.view(E * env.n_agents, -1)
+        h = forget_finished(h, done, env.n_agents)
     return {"win_rate": float(won[:episodes].mean()), "return": float(returns[:episodes].mean()),
             "beta": float(beta[:episodes].mean()), "episode_length": float(lengths[:episodes].mean()),
             **{k: float(v[:episodes].mean()) for k, v in extra.items()}}
@@ -589,15 +607,12 @@ class GreedyPolicy:
                              f"observations; this team has {n_agents} agents, {n_actions} actions, obs size {obs_dim}")
         if self.args.comm == "schednet" and self.args.schednet_k is None:
             self.args = dataclasses.replace(self.args, schednet_k=max(1, n_agents // 2))
-        self.num_envs, self.n_agents = num_envs, n_agents
-        self.reset(np.ones(num_envs, dtype=bool))
+        self.n_agents = n_agents
+        self.h = torch.zeros(num_envs * n_agents, self.args.hidden_dim)
+        self.last = np.zeros((num_envs, n_agents), dtype=np.int64)
 
     def reset(self, done: np.ndarray) -> None:
-        if not hasattr(self, "h"):
-            self.h = torch.zeros(self.num_envs * self.n_agents, self.args.hidden_dim)
-            self.last = np.zeros((self.num_envs, self.n_agents), dtype=np.int64)
-        h = self.h.view(self.num_envs, self.n_agents, -1)
-        h[torch.as_tensor(done)] = 0.0
+        self.h = forget_finished(self.h, done, self.n_agents)
         self.last[done] = 0
 
     @torch.no_grad()
@@ -748,19 +763,11 @@ def train(args: Args) -> str:
         for e in range(E):
             episode_steps[e].append((obs[e], state[e], avail[e], actions[e], reward[e]))
         for e in np.flatnonzero(done):
-            steps = episode_steps[e]
-            buffer.add({
-                "obs": np.stack([s[0] for s in steps] + [info["final_obs"][e]]),
-                "state": np.stack([s[1] for s in steps] + [info["final_state"][e]]),
-                "avail": np.stack([s[2] for s in steps] + [info["final_avail"][e]]),
-                "actions": np.stack([s[3] for s in steps]),
-                "reward": np.array([s[4] for s in steps], dtype=np.float32),
-                "terminated": bool(info["terminated"][e]),
-            })
+            buffer.add(finished_episode(episode_steps[e], info, e))
             episode_steps[e] = []
         obs, state, avail = next_obs, next_state, next_avail
         last = np.where(done[:, None], 0, actions)
-        h = h.view(E, N, -1).masked_fill(torch.as_tensor(done, device=device)[:, None, None], 0.0).view(E * N, -1)
+        h = forget_finished(h, done, N)
         progress["env_steps"] += E
         progress["episodes"] += int(done.sum())
         episodes_since_train += int(done.sum())

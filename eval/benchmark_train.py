@@ -42,13 +42,7 @@ def collect_random_episodes(env_name: str, count: int, seed: int) -> list[dict]:
         for e in range(env.num_envs):
             steps[e].append((obs[e], state[e], avail[e], actions[e], reward[e]))
         for e in np.flatnonzero(done):
-            s = steps[e]
-            episodes.append({"obs": np.stack([x[0] for x in s] + [info["final_obs"][e]]),
-                             "state": np.stack([x[1] for x in s] + [info["final_state"][e]]),
-                             "avail": np.stack([x[2] for x in s] + [info["final_avail"][e]]),
-                             "actions": np.stack([x[3] for x in s]),
-                             "reward": np.array([x[4] for x in s], dtype=np.float32),
-                             "terminated": bool(info["terminated"][e])})
+            episodes.append(vbc.finished_episode(steps[e], info, e))
             steps[e] = []
         obs, state, avail = next_obs, next_state, next_avail
     return episodes[:count]
@@ -79,8 +73,7 @@ def acting_throughput(env_name: str, seconds: float) -> float:
         actions = vbc.epsilon_greedy(q, avail, 0.1, rng)
         obs, _, avail, _, done, _ = env.step(actions)
         last = np.where(done[:, None], 0, actions)
-        h = h.view(env.num_envs, env.n_agents, -1).masked_fill(torch.as_tensor(done)[:, None, None], 0.0)
-        h = h.view(env.num_envs * env.n_agents, -1)
+        h = vbc.forget_finished(h, done, env.n_agents)
         steps += env.num_envs
     return steps / (time.perf_counter() - start)
 
