@@ -30,6 +30,7 @@ import math
 import os
 import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, Literal
 
@@ -54,8 +55,8 @@ class Args:
     """env to train on: a scenario (envs.names()), navigation, signal, or a user's package.module:factory"""
     env_kwargs: str = "{}"
     """options of the env as JSON, e.g. '{"team": "prey"}' for predator_prey or '{"n_agents": 3}' for navigation"""
-    exp_name: str = "vbc"
-    """name of this experiment, part of the run folder's name"""
+    exp_name: str | None = None
+    """name of this experiment, part of the run folder's name (default: the method, e.g. vbc_vdn, fc, qmix)"""
     seed: int = 1
     """seed of the environments, the network and the exploration"""
     total_timesteps: int = 4_000_000
@@ -111,7 +112,7 @@ class Args:
     eval_episodes: int = 32
     """episodes per evaluation"""
     save_model: bool = True
-    """keep the latest checkpoint (written atomically after every evaluation) in the run folder"""
+    """after every evaluation, write checkpoint.pt (all training state, for --resume) and model.pt (networks only)"""
     resume: str | None = None
     """checkpoint to continue a run from; the run goes on in that checkpoint's folder"""
     track: bool = False
@@ -147,6 +148,16 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
 FALLBACK_DEFAULTS = (2.0, 0.06, 0.002, 0.07, 0.004)  # any other env
 
 
+def method_name(comm: str, mixer: str) -> str:
+    """The paper's name for a --comm/--mixer pair: vbc_vdn, vbc_qmix, fc, vdn, qmix, schednet."""
+    if comm == "vbc":
+        return f"vbc_{mixer}"
+    if comm == "none":
+        return mixer
+    base = {"full": "fc", "schednet": "schednet"}[comm]
+    return base if mixer == "vdn" else f"{base}_{mixer}"  # the paper's FC and SchedNet use VDN
+
+
 def resolve_args(args: Args, n_agents: int) -> Args:
     """Fill the scenario defaults and refuse inconsistent settings with a clear message."""
     row = DEFAULTS.get(envs.canonical_name(args.env), FALLBACK_DEFAULTS)
@@ -175,7 +186,8 @@ def resolve_args(args: Args, n_agents: int) -> Args:
     else:
         delta1 = delta2 = None
     return dataclasses.replace(args, lambda_var=lambda_var, delta1=delta1, delta2=delta2,
-                               schednet_k=k if args.comm == "schednet" else None)
+                               schednet_k=k if args.comm == "schednet" else None,
+                               exp_name=args.exp_name or method_name(args.comm, args.mixer))
 
 
 # ----------------------------------------------------------------------------- agent network
@@ -501,9 +513,12 @@ def execution_pairs(args: Args, local_q, messages, importance, avail: np.ndarray
 
 
 @torch.no_grad()
-def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int) -> dict[str, float]:
+def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int,
+             on_step: Callable[[dict, np.ndarray], None] | None = None) -> dict[str, float]:
     """Greedy play of the first episode of each of ``env.num_envs`` battles, communicating as
-    the method does at execution, counted by the communication counter."""
+    the method does at execution, counted by the communication counter. ``on_step(info, active)``,
+    if given, sees each step's info (``comm_pairs`` included) and which battles were still in
+    their first episode: for figures of who talks when."""
     args = learner.args
     obs, _, avail = env.reset(seed=seed)
     E = env.num_envs
@@ -522,6 +537,8 @@ def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int) -> di
             q = combine(local_q, messages, torch.as_tensor(delivered, device=learner.device))
         actions = epsilon_greedy(q, avail, 0.0, None)
         obs, _, avail, reward, done, info = env.step(actions)
+        if on_step is not None:
+            on_step(info, active.copy())
         returns += np.where(active, reward, 0.0)
         finished = active & done
         won |= finished & info["won"]
@@ -547,6 +564,22 @@ METRIC_FIELDS = ["env_steps", "episodes", "win_rate", "return", "beta", "td_loss
                  "wall_time", "steps_per_second"]
 
 
+def write_metrics_row(path: str, row: dict[str, float]) -> None:
+    """Append one evaluation to metrics.csv: METRIC_FIELDS, then the env's own metrics (navigation's
+    distance and collisions, ...) in the columns fixed by the file's header, written with the first row."""
+    if os.path.exists(path):
+        with open(path, newline="") as f:
+            fields = next(csv.reader(f), None)
+    else:
+        fields = None
+    with open(path, "a", newline="") as f:
+        writer = csv.writer(f)
+        if fields is None:
+            fields = METRIC_FIELDS + sorted(k for k in row if k not in METRIC_FIELDS)
+            writer.writerow(fields)
+        writer.writerow([row.get(k, float("nan")) for k in fields])
+
+
 def save_checkpoint(path: str, learner: Learner, buffer: EpisodeBuffer, progress: dict, env_name: str,
                     dims: dict, args: Args, rng: np.random.Generator) -> None:
     """Everything a killed run needs to go on, written to a temporary file and then renamed."""
@@ -558,6 +591,16 @@ def save_checkpoint(path: str, learner: Learner, buffer: EpisodeBuffer, progress
         "buffer": {"episodes": buffer.episodes, "next_slot": buffer.next_slot},
         "rng": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state(), "python": random.getstate()},
     }
+    tmp = path + ".tmp"
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def save_model(path: str, learner: Learner, env_name: str, dims: dict, args: Args) -> None:
+    """Only the trained networks and the run's settings (tens of kB, unlike checkpoint.pt with its
+    replay buffer): what evaluate.py, the figures and a shared result need."""
+    payload = {"format": CHECKPOINT_FORMAT, "env": env_name, "dims": dims, "args": dataclasses.asdict(args),
+               "agent": learner.agent.state_dict(), "mixer": learner.mixer.state_dict()}
     tmp = path + ".tmp"
     torch.save(payload, tmp)
     os.replace(tmp, path)
@@ -578,7 +621,7 @@ def load_checkpoint(path: str) -> dict:
 
 
 def load_learner(path: str, device: torch.device | None = None) -> tuple[Learner, Args]:
-    """The networks saved in a checkpoint, with the run's settings, ready to act."""
+    """The networks saved in a checkpoint.pt or model.pt, with the run's settings, ready to act."""
     payload = load_checkpoint(path)
     run_args = Args(**payload["args"])
     dims = payload["dims"]
@@ -664,6 +707,8 @@ def train(args: Args) -> str:
     """Train; returns the run folder."""
     resumed = load_checkpoint(args.resume) if args.resume else None
     if resumed is not None:
+        if "optimizer" not in resumed:
+            raise ValueError(f"{args.resume!r} holds only a trained model; resume from the run's checkpoint.pt")
         saved = Args(**resumed["args"])
         if envs.canonical_name(args.env) != resumed["env"] and args.env != Args.env:
             raise ValueError(f"checkpoint {args.resume!r} is from env {resumed['env']!r}, not {args.env!r}")
@@ -698,13 +743,11 @@ def train(args: Args) -> str:
         run_dir = os.path.dirname(os.path.abspath(args.resume))
     else:
         run_dir = make_run_dir(args)
-        with open(os.path.join(run_dir, "args.json"), "w") as f:
-            json.dump(dataclasses.asdict(args), f, indent=2)
+    with open(os.path.join(run_dir, "args.json"), "w") as f:  # rewritten on resume: the new total
+        json.dump(dataclasses.asdict(args), f, indent=2)
     checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
+    model_path = os.path.join(run_dir, "model.pt")
     metrics_path = os.path.join(run_dir, "metrics.csv")
-    if not os.path.exists(metrics_path):
-        with open(metrics_path, "w", newline="") as f:
-            csv.writer(f).writerow(METRIC_FIELDS)
 
     from torch.utils.tensorboard import SummaryWriter  # imported here: slow to import, only for runs
 
@@ -737,9 +780,8 @@ def train(args: Args) -> str:
                "return": result["return"], "beta": result["beta"], "td_loss": progress["td_loss"],
                "var_loss": progress["var_loss"], "epsilon": epsilon_at(args, progress["env_steps"]),
                "wall_time": wall, "steps_per_second": sps}
-        with open(metrics_path, "a", newline="") as f:
-            csv.writer(f).writerow([row[k] for k in METRIC_FIELDS])
         env_metrics = {k: v for k, v in result.items() if k not in ("win_rate", "return", "beta", "episode_length")}
+        write_metrics_row(metrics_path, {**row, **env_metrics})
         for k, v in {**row, **env_metrics}.items():
             writer.add_scalar(f"charts/{k}", v, progress["env_steps"])
         bar.write(f"step {progress['env_steps']:>9,}  episodes {progress['episodes']:>6,}  "
@@ -750,6 +792,7 @@ def train(args: Args) -> str:
         progress["wall_time"] = wall
         if args.save_model:
             save_checkpoint(checkpoint_path, learner, buffer, progress, envs.canonical_name(args.env), dims, args, rng)
+            save_model(model_path, learner, envs.canonical_name(args.env), dims, args)
 
     if progress["last_eval"] < 0:
         run_evaluation()  # the untrained policy: the curve's first point

@@ -234,6 +234,7 @@ def test_half_drop_is_deterministic_under_seed_and_about_half():
             *_, info = counter.step(stop_actions(counter))
             np.testing.assert_array_equal(info["comm_pairs"], 16)
             np.testing.assert_array_equal(info["comm_delivered"], delivered.sum(axis=(1, 2)))
+            np.testing.assert_array_equal(info["comm_sent"], sent)  # what was sent, dropped or not
             out.append(delivered)
         return np.stack(out)
 

@@ -61,3 +61,5 @@ def test_vdn_beats_random_play_within_a_minute(tmp_path):
         final = list(csv.DictReader(f))[-1]
     # Measured: random play about -38.8 (32 episodes), VDN after 20k steps about -32.8.
     assert float(final["return"]) > random_returns.mean() + 3.0, (final["return"], random_returns.mean())
+    # The env's own episode metrics get their columns in metrics.csv, for eval/mpe_table.py.
+    assert 0.0 < float(final["distance"]) < 2.0 and float(final["collisions"]) >= 0.0

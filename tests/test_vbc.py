@@ -256,7 +256,7 @@ def short_run(tmp_path, **overrides) -> str:
 
 def test_a_run_leaves_its_folder_behind(tmp_path):
     run_dir = short_run(tmp_path)
-    assert os.path.basename(run_dir).startswith("3m__vbc__3__")
+    assert os.path.basename(run_dir).startswith("3m__vbc_vdn__3__")  # the method names the run by default
     rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
     assert [int(r["env_steps"]) for r in rows] == [0, 200, 400]
     assert set(rows[0]) == set(vbc.METRIC_FIELDS)
@@ -267,6 +267,19 @@ def test_a_run_leaves_its_folder_behind(tmp_path):
     assert any(f.startswith("events.out.tfevents") for f in os.listdir(run_dir))
     assert os.path.isfile(os.path.join(run_dir, "checkpoint.pt"))
     assert not os.path.exists(os.path.join(run_dir, "checkpoint.pt.tmp"))
+    # model.pt: the networks alone, small, and enough to act
+    assert os.path.getsize(os.path.join(run_dir, "model.pt")) < os.path.getsize(os.path.join(run_dir, "checkpoint.pt"))
+    learner, run_args = vbc.load_learner(os.path.join(run_dir, "model.pt"))
+    assert run_args.exp_name == "vbc_vdn" and learner.n_agents == 3
+
+
+@pytest.mark.parametrize("comm, mixer, name", [
+    ("vbc", "vdn", "vbc_vdn"), ("vbc", "qmix", "vbc_qmix"), ("full", "vdn", "fc"), ("none", "vdn", "vdn"),
+    ("none", "qmix", "qmix"), ("schednet", "vdn", "schednet"), ("full", "qmix", "fc_qmix")])
+def test_runs_are_named_after_the_method(comm, mixer, name):
+    assert vbc.method_name(comm, mixer) == name
+    assert vbc.resolve_args(args(comm=comm, mixer=mixer), n_agents=3).exp_name == name
+    assert vbc.resolve_args(args(comm=comm, mixer=mixer, exp_name="mine"), n_agents=3).exp_name == "mine"
 
 
 def test_same_seed_same_run(tmp_path):
@@ -298,3 +311,5 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
     run_dir = short_run(tmp_path, total_timesteps=200)
     with pytest.raises(ValueError, match="is from env '3m', not '2s3z'"):
         vbc.train(args(env="2s3z", resume=os.path.join(run_dir, "checkpoint.pt")))
+    with pytest.raises(ValueError, match="holds only a trained model; resume from the run's checkpoint.pt"):
+        vbc.train(args(resume=os.path.join(run_dir, "model.pt")))

@@ -63,6 +63,8 @@ class CommCounter:
 
     - ``comm_pairs`` int: ``g_t``, replies sent this step;
     - ``comm_delivered`` int: replies that arrived (``g_t`` minus the dropped ones);
+    - ``comm_sent`` bool ``[N, N]``: which replies were sent, ``[i, j]`` = "j messaged i"
+      (for drawing who talks);
     - ``comm_requests`` int: requests broadcast this step;
     - ``comm_bytes`` float: bytes sent this step (see the module docstring);
     - ``beta``, ``episode_comm_bytes``, ``episode_requests`` float: totals of the episode that
@@ -124,6 +126,7 @@ class CommCounter:
         delivered = sent & (self._rng.random(self._shape) >= self.drop_prob)
         self._pairs = sent.sum(axis=(1, 2)).astype(np.int64)
         self._delivered = delivered.sum(axis=(1, 2)).astype(np.int64)
+        self._sent = sent
         self._requests = asked.sum(axis=1).astype(np.int64)
         self._exchanged = True
         return delivered
@@ -157,6 +160,7 @@ class CommCounter:
         info = dict(info)
         info["comm_pairs"] = pairs.copy()
         info["comm_delivered"] = self._delivered.copy()
+        info["comm_sent"] = self._sent.copy()
         info["comm_requests"] = requests.copy()
         info["comm_bytes"] = step_bytes
 
@@ -191,6 +195,7 @@ class CommCounter:
         self._exchanged = False
         self._pairs = np.zeros(E, dtype=np.int64)
         self._delivered = np.zeros(E, dtype=np.int64)
+        self._sent = np.zeros(self._shape, dtype=bool)
         self._requests = np.zeros(E, dtype=np.int64)
 
     def _clear_tallies(self, env_ids: np.ndarray) -> None:
