@@ -1,0 +1,109 @@
+"""The end-of-training table, like the paper's Table 2: methods by scenarios, beta (communication
+overhead) with the paper's StarCraft II value beside ours where it has one, and the test win rate.
+
+    python eval/beta_table.py --runs results/runs --out results/beta_table
+
+Each run contributes the mean of its last ``--last`` evaluations (one evaluation is only
+``--eval-episodes`` battles); the cell is the mean over seeds +- the half-width of the 95%
+Student-t interval (eval/runs.py: mean_ci). Writes ``<out>.md`` and ``<out>.csv``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from eval.runs import find_runs, label, summarize, write_rows  # noqa: E402
+
+# The paper's Table 2 (beta at the end of training in StarCraft II), as fractions.
+PAPER_BETA: dict[str, dict[str, float]] = {
+    "MMM": {"vbc_vdn": 0.0525, "vbc_qmix": 0.0536, "schednet": 0.50},
+    "2s3z": {"vbc_vdn": 0.0433, "vbc_qmix": 0.0468, "schednet": 0.60},
+    "3s5z": {"vbc_vdn": 0.2770, "vbc_qmix": 0.2813, "schednet": 0.625},
+    "3s_vs_4z": {"vbc_vdn": 0.0507, "vbc_qmix": 0.0519, "schednet": 0.333},
+    "6h_vs_8z": {"vbc_vdn": 0.3593, "vbc_qmix": 0.3616, "schednet": 0.667},
+    "6z_vs_24zerg": {"vbc_vdn": 0.1213, "vbc_qmix": 0.1335, "schednet": 0.50},
+    "navigation": {"vbc_vdn": 0.0880},
+    "predator_prey": {"vbc_vdn": 0.1007},
+}
+
+
+@dataclass
+class TableArgs:
+    """Tabulate beta and win rate at the end of training, methods by scenarios."""
+
+    runs: tuple[str, ...] = ("runs",)
+    """folders holding run folders"""
+    out: str = "results/beta_table"
+    """output path without extension (.md and .csv are written)"""
+    last: int = 5
+    """evaluations at the end of each run that are averaged"""
+    envs: tuple[str, ...] = ()
+    """columns (default: every env found)"""
+
+
+def table(args: TableArgs) -> list[dict]:
+    """One row per (env, method): the end-of-training mean, interval and seeds of win rate and beta."""
+    runs = [r for r in find_runs(args.runs) if not args.envs or r.env in args.envs]
+    if not runs:
+        raise ValueError(f"no run folders found in {', '.join(args.runs)}")
+    rows = summarize(runs, ("win_rate", "beta"), args.last)
+    for row in rows:
+        row["paper_beta"] = PAPER_BETA.get(row["env"], {}).get(row["method"], float("nan"))
+    return rows
+
+
+def cell(mean: float, half: float) -> str:
+    return f"{mean:.1%}" + (f" ± {half:.1%}" if half > 0 else "")
+
+
+def markdown(rows: list[dict], last: int) -> str:
+    env_names = list(dict.fromkeys(r["env"] for r in rows))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    found = {(r["env"], r["method"]): r for r in rows}
+    lines = []
+    for metric, title in (("beta", "beta at the end of training; the paper's StarCraft II value in brackets"),
+                          ("win_rate", "test win rate at the end of training")):
+        lines += [f"**{title}** (mean over seeds ± 95% t-interval; each run: mean of its last {last} evaluations)",
+                  "", "| method | " + " | ".join(env_names) + " |", "|---" * (len(env_names) + 1) + "|"]
+        for method in methods:
+            cells = []
+            for env in env_names:
+                r = found.get((env, method))
+                if r is None:
+                    cells.append("-")
+                    continue
+                text = cell(r[metric], r[f"{metric}_ci"])
+                if metric == "beta" and not np.isnan(r["paper_beta"]):
+                    text += f" ({r['paper_beta']:.2%})"
+                cells.append(text)
+            lines.append(f"| {label(method)} | " + " | ".join(cells) + " |")
+        lines.append("")
+    seeds = ", ".join(f"{r['env']} {label(r['method'])} {r['seeds']} seeds to {r['env_steps']:,} steps"
+                      for r in rows)
+    lines.append(f"Runs: {seeds}.")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    args = tyro.cli(TableArgs)
+    try:
+        rows = table(args)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    text = markdown(rows, args.last)
+    with open(args.out + ".md", "w") as f:
+        f.write(text)
+    write_rows(rows, args.out + ".csv")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""The particle-world results, like the paper's Figure 4: cooperative navigation (average
+distance to the landmarks, collisions, beta) and predator-prey (the predators' normalized score
+against the heuristic prey, beta) for every method found in the run folders.
+
+    python eval/mpe_table.py --runs results/runs --out results/mpe_table
+
+Each run contributes the mean of its last ``--last`` evaluations (columns of its metrics.csv);
+a cell is the mean over seeds +- the 95% Student-t half-width. Predator-prey's normalized score
+is the catches per episode divided by those of the heuristic predators against the same
+heuristic prey (eval/predator_prey_match.py, ``--reference-episodes`` episodes): above 1, the
+learned predators beat the hand-written ones. The paper's navigation figures are given beside
+ours; its distances are on another scale (see README), so compare the ordering, not the values.
+Writes ``<out>.md`` and ``<out>.csv``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from eval.runs import find_runs, label, summarize, write_rows  # noqa: E402
+
+# The paper's cooperative navigation figures (6 agents): average distance, collisions.
+PAPER_NAVIGATION = {"vbc_vdn": (2.687, 0.169), "schednet": (2.798, 0.176), "fc": (2.990, 0.161),
+                    "vdn": (3.886, 1.872)}
+
+
+@dataclass
+class MpeTableArgs:
+    """Tabulate cooperative navigation and predator-prey results, methods as rows."""
+
+    runs: tuple[str, ...] = ("runs",)
+    """folders holding run folders"""
+    out: str = "results/mpe_table"
+    """output path without extension (.md and .csv are written)"""
+    last: int = 5
+    """evaluations at the end of each run that are averaged"""
+    reference_episodes: int = 100
+    """episodes of heuristic predators against heuristic prey for the normalized score"""
+
+
+def heuristic_catches(episodes: int) -> float:
+    from eval.predator_prey_match import play
+
+    return play("heuristic", "heuristic", episodes, seed=0)["catches"]
+
+
+def table(args: MpeTableArgs, reference_catches: float | None = None) -> list[dict]:
+    """Rows for navigation and predator_prey runs; ``reference_catches`` is computed if not given."""
+    runs = find_runs(args.runs)
+    navigation = summarize([r for r in runs if r.env == "navigation"], ("distance", "collisions", "beta", "return"),
+                           args.last)
+    for row in navigation:
+        row["paper_distance"], row["paper_collisions"] = PAPER_NAVIGATION.get(row["method"], (float("nan"),) * 2)
+    predators = [r for r in runs if r.env == "predator_prey"]
+    prey_rows = summarize(predators, ("catches", "beta"), args.last)
+    if prey_rows:
+        reference = reference_catches if reference_catches is not None else heuristic_catches(args.reference_episodes)
+        for row in prey_rows:
+            row["reference_catches"] = reference
+            row["normalized_score"] = row["catches"] / reference
+            row["normalized_score_ci"] = row["catches_ci"] / reference
+    if not navigation and not prey_rows:
+        raise ValueError(f"no navigation or predator_prey runs found in {', '.join(args.runs)}")
+    return navigation + prey_rows
+
+
+def pm(row: dict, metric: str, fmt: str) -> str:
+    half = row[f"{metric}_ci"]
+    return format(row[metric], fmt) + (f" ± {format(half, fmt)}" if half > 0 else "")
+
+
+def markdown(rows: list[dict], last: int) -> str:
+    lines = []
+    navigation = [r for r in rows if r["env"] == "navigation"]
+    if navigation:
+        lines += [f"**Cooperative navigation** (mean over seeds ± 95% t-interval; each run: mean of its last {last} "
+                  "evaluations; the paper's values in brackets)", "",
+                  "| method | seeds | steps | avg distance | collisions | beta | return |", "|---" * 7 + "|"]
+        for r in navigation:
+            paper_d = "" if r["paper_distance"] != r["paper_distance"] else f" ({r['paper_distance']:.3f})"
+            paper_c = "" if r["paper_collisions"] != r["paper_collisions"] else f" ({r['paper_collisions']:.3f})"
+            lines.append(f"| {label(r['method'])} | {r['seeds']} | {r['env_steps']:,} | {pm(r, 'distance', '.3f')}"
+                         f"{paper_d} | {pm(r, 'collisions', '.3f')}{paper_c} | {pm(r, 'beta', '.1%')} | "
+                         f"{pm(r, 'return', '.2f')} |")
+        lines.append("")
+    predators = [r for r in rows if r["env"] == "predator_prey"]
+    if predators:
+        lines += [f"**Predator-prey**: learned predators against heuristic prey; normalized score = catches / "
+                  f"heuristic predators' catches ({predators[0]['reference_catches']:.2f} per episode)", "",
+                  "| method | seeds | steps | catches per episode | normalized score | beta |", "|---" * 6 + "|"]
+        for r in predators:
+            lines.append(f"| {label(r['method'])} | {r['seeds']} | {r['env_steps']:,} | {pm(r, 'catches', '.2f')} | "
+                         f"{pm(r, 'normalized_score', '.3f')} | {pm(r, 'beta', '.1%')} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    args = tyro.cli(MpeTableArgs)
+    try:
+        rows = table(args)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
+    text = markdown(rows, args.last)
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out + ".md", "w") as f:
+        f.write(text)
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    write_rows([{k: r.get(k, "") for k in keys} for r in rows], args.out + ".csv")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,212 @@
+"""Run a grid of vbc.py trainings (scenarios x methods x seeds), several at once on the local cores.
+
+    python eval/run_experiments.py --envs 3s_vs_4z 2s3z --methods vbc_vdn vbc_qmix fc vdn qmix schednet \\
+        --seeds 3 --total-timesteps 2000000
+    python eval/run_experiments.py --envs navigation --seeds 3 --total-timesteps 100000 --dry-run   # the plan only
+
+Each run is ``vbc.py`` with the method's flags (``eval/runs.py: METHODS``) and ``--exp-name`` the
+method, so it lands in ``<run-dir>/<env>__<method>__<seed>__<time>/``. Running the same command
+again skips the runs that reached ``--total-timesteps``, resumes those that were cut off from
+their checkpoint.pt (a larger ``--total-timesteps`` extends finished ones the same way) and starts
+the rest. Each run's output goes to ``<run-dir>/logs/<env>__<method>__<seed>.log``.
+
+Runs get ``--threads-per-run`` threads each (torch, OpenMP and numba): on a small machine one
+thread per run and one run per core is fastest, because torch's spinning threads slow each
+other down badly when several multi-threaded processes share the cores.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+import tyro
+from tqdm import tqdm
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+import envs  # noqa: E402
+import vbc  # noqa: E402
+from eval.runs import METHODS, find_runs  # noqa: E402
+
+
+@dataclass
+class RunnerArgs:
+    """Train every (env, method, seed) of a grid with vbc.py, skipping finished runs, resuming cut ones."""
+
+    envs: tuple[str, ...] = ("3s_vs_4z",)
+    """envs to train on (anything vbc.py --env accepts)"""
+    methods: tuple[str, ...] = tuple(METHODS)
+    """methods: vbc_vdn vbc_qmix fc vdn qmix schednet"""
+    seeds: int = 3
+    """seeds per (env, method): first-seed, first-seed + 1, ..."""
+    first_seed: int = 1
+    """the first seed"""
+    total_timesteps: int = vbc.Args.total_timesteps
+    """environment steps per run"""
+    run_dir: str = "runs"
+    """where the run folders are (and are looked for)"""
+    jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
+    """runs at once (default: one per core)"""
+    threads_per_run: int = 1
+    """torch/OpenMP/numba threads of each run"""
+    vbc_args: str = ""
+    """more vbc.py flags for every new run, written with '=': --vbc-args="--eval-episodes 16" (a resumed run keeps
+    its own)"""
+    command: str = ""
+    """the training command (default: this Python running vbc.py); tests put a fake here"""
+    dry_run: bool = False
+    """print the plan and stop"""
+    poll_seconds: float = 5.0
+    """how often the progress bar looks at the runs' metrics"""
+
+
+@dataclass
+class Job:
+    env: str
+    method: str
+    seed: int
+    status: str  # "done", "resume" or "new"
+    argv: list[str]
+
+    @property
+    def name(self) -> str:
+        return f"{self.env}__{self.method}__{self.seed}"
+
+
+def validate(args: RunnerArgs) -> None:
+    unknown = [m for m in args.methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {', '.join(unknown)}; known methods: {', '.join(METHODS)}")
+    for env in args.envs:
+        envs.canonical_name(env)  # raises with the known names
+    for name in ("seeds", "total_timesteps", "jobs", "threads_per_run"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if not args.envs or not args.methods:
+        raise ValueError("the grid is empty: give at least one --envs and one --methods")
+
+
+def plan(args: RunnerArgs) -> list[Job]:
+    """What each run of the grid needs, judged from the run folders already in --run-dir."""
+    validate(args)
+    base = shlex.split(args.command) if args.command else [sys.executable, os.path.join(REPO, "vbc.py")]
+    existing = {run.key: run for run in find_runs(args.run_dir)}
+    jobs = []
+    for env in args.envs:
+        canonical = envs.canonical_name(env)
+        for method in args.methods:
+            for seed in range(args.first_seed, args.first_seed + args.seeds):
+                run = existing.get((canonical, method, seed))
+                total = ["--total-timesteps", str(args.total_timesteps)]
+                if run is not None and run.env_steps >= args.total_timesteps:
+                    jobs.append(Job(canonical, method, seed, "done", []))
+                elif run is not None and run.file("checkpoint.pt"):
+                    jobs.append(Job(canonical, method, seed, "resume", base + ["--resume", run.file("checkpoint.pt")]
+                                    + total))
+                else:
+                    argv = base + ["--env", env, "--exp-name", method, "--seed", str(seed), "--run-dir", args.run_dir,
+                                   *METHODS[method], *total, *shlex.split(args.vbc_args)]
+                    jobs.append(Job(canonical, method, seed, "new", argv))
+    return jobs
+
+
+def child_environment(threads: int) -> dict[str, str]:
+    env = dict(os.environ)
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        env[name] = str(threads)
+    env["PYTHONPATH"] = REPO + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def steps_reached(args: RunnerArgs, jobs: list[Job]) -> int:
+    wanted = {(j.env, j.method, j.seed) for j in jobs}
+    return sum(min(run.env_steps, args.total_timesteps) for run in find_runs(args.run_dir) if run.key in wanted)
+
+
+def run_grid(args: RunnerArgs) -> dict[str, list[str]]:
+    """Run the plan; returns the names of the runs by outcome ("skipped", "finished", "failed")."""
+    jobs = plan(args)
+    todo = [j for j in jobs if j.status != "done"]
+    outcome: dict[str, list[str]] = {"skipped": [j.name for j in jobs if j.status == "done"], "finished": [],
+                                     "failed": []}
+    print(f"{len(jobs)} runs: {len(outcome['skipped'])} already finished, "
+          f"{sum(j.status == 'resume' for j in jobs)} to resume, {sum(j.status == 'new' for j in jobs)} to start"
+          f" ({args.jobs} at once, {args.threads_per_run} thread(s) each)")
+    if args.dry_run:
+        for j in jobs:
+            print(f"  {j.status:<6} {j.name}" + (f"  $ {shlex.join(j.argv)}" if j.argv else ""))
+        return outcome
+    if not todo:
+        return outcome
+    log_dir = os.path.join(args.run_dir, "logs")
+    os.makedirs(log_dir, exist_ok=True)
+    environment = child_environment(args.threads_per_run)
+    waiting, running = list(todo), {}
+    bar = tqdm(total=args.total_timesteps * len(jobs), initial=steps_reached(args, jobs), unit="step",
+               dynamic_ncols=True, desc="grid")
+    try:
+        while waiting or running:
+            while waiting and len(running) < args.jobs:
+                job = waiting.pop(0)
+                log = open(os.path.join(log_dir, job.name + ".log"), "a")
+                log.write(f"$ {shlex.join(job.argv)}\n")
+                log.flush()
+                running[job.name] = (subprocess.Popen(job.argv, stdout=log, stderr=subprocess.STDOUT,
+                                                           env=environment), log)
+            time.sleep(args.poll_seconds if running else 0)
+            for name, (process, log) in list(running.items()):
+                if process.poll() is None:
+                    continue
+                log.close()
+                del running[name]
+                if process.returncode == 0:
+                    outcome["finished"].append(name)
+                else:
+                    outcome["failed"].append(name)
+                    bar.write(f"{name} failed (exit {process.returncode}); see {log.name}")
+            bar.set_postfix(running=len(running), done=len(outcome["finished"]) + len(outcome["skipped"]),
+                            failed=len(outcome["failed"]), refresh=False)
+            bar.update(steps_reached(args, jobs) - bar.n)
+    except KeyboardInterrupt:
+        for process, _ in running.values():
+            process.terminate()
+        for process, log in running.values():
+            process.wait()
+            log.close()
+        bar.close()
+        raise SystemExit("interrupted: the runs keep their checkpoints; the same command resumes them") from None
+    bar.close()
+    return outcome
+
+
+def stop_on_signal(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def main() -> None:
+    # Ctrl-C and `kill` both stop the runs cleanly (their checkpoints stay); a shell's background
+    # job would otherwise ignore SIGINT, and SIGTERM would leave the runs going without the runner.
+    signal.signal(signal.SIGINT, stop_on_signal)
+    signal.signal(signal.SIGTERM, stop_on_signal)
+    args = tyro.cli(RunnerArgs)
+    try:
+        outcome = run_grid(args)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
+    if args.dry_run:
+        return
+    print(f"finished {len(outcome['finished'])}, skipped {len(outcome['skipped'])} (already done), "
+          f"failed {len(outcome['failed'])}" + (f": {', '.join(outcome['failed'])}" if outcome["failed"] else ""))
+    if outcome["failed"]:
+        raise SystemExit(1)
+
+
+if __name__ == "__main__":
+    main()

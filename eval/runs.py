@@ -1,0 +1,203 @@
+"""Reading the run folders that vbc.py leaves behind: the one place that knows their layout.
+
+A run folder holds ``args.json`` (the run's resolved settings), ``metrics.csv`` (one row per
+evaluation, columns ``vbc.METRIC_FIELDS``), ``checkpoint.pt`` (all training state) and
+``model.pt`` (networks only). A run is known by (env, method, seed), its method being the
+``exp_name`` (by default the paper's name of the --comm/--mixer pair: ``vbc.method_name``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# The methods of the paper in the order its figures list them, with their vbc.py flags.
+METHODS: dict[str, list[str]] = {
+    "vbc_vdn": ["--comm", "vbc", "--mixer", "vdn"],
+    "vbc_qmix": ["--comm", "vbc", "--mixer", "qmix"],
+    "fc": ["--comm", "full", "--mixer", "vdn"],
+    "vdn": ["--comm", "none", "--mixer", "vdn"],
+    "qmix": ["--comm", "none", "--mixer", "qmix"],
+    "schednet": ["--comm", "schednet", "--mixer", "vdn"],
+}
+LABELS = {"vbc_vdn": "VBC+VDN", "vbc_qmix": "VBC+QMIX", "fc": "FC", "vdn": "VDN", "qmix": "QMIX",
+          "schednet": "SchedNet"}
+
+
+@dataclass
+class Run:
+    path: str
+    env: str
+    method: str
+    seed: int
+    args: dict
+    metrics: dict[str, np.ndarray] = field(repr=False)
+
+    @property
+    def env_steps(self) -> int:
+        """Environment steps reached at the last evaluation (0 before the first)."""
+        steps = self.metrics.get("env_steps")
+        return int(steps[-1]) if steps is not None and len(steps) else 0
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        return self.env, self.method, self.seed
+
+    def file(self, name: str) -> str | None:
+        path = os.path.join(self.path, name)
+        return path if os.path.isfile(path) else None
+
+
+def read_metrics(path: str) -> dict[str, np.ndarray]:
+    """metrics.csv as one float array per column; rows cut short by a killed run are skipped."""
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None:
+            return {}
+        rows = []
+        for row in reader:
+            try:
+                values = [float(v) for v in row]
+            except ValueError:
+                continue
+            if len(values) == len(header):
+                rows.append(values)
+    table = np.array(rows, dtype=float).reshape(len(rows), len(header))
+    return {name: table[:, i] for i, name in enumerate(header)}
+
+
+def read_run(path: str) -> Run | None:
+    """The run in folder ``path``, or None when it is not a vbc.py run folder."""
+    args_path, metrics_path = os.path.join(path, "args.json"), os.path.join(path, "metrics.csv")
+    if not (os.path.isfile(args_path) and os.path.isfile(metrics_path)):
+        return None
+    try:
+        with open(args_path) as f:
+            args = json.load(f)
+        metrics = read_metrics(metrics_path)
+    except (OSError, ValueError):
+        return None
+    import envs  # here, so that reading CSVs does not need the simulator's import unless asked
+
+    try:
+        env = envs.canonical_name(args["env"])
+    except ValueError:
+        env = args["env"]
+    kwargs = args.get("env_kwargs", "{}")
+    if kwargs not in ("{}", "", None):  # e.g. predator_prey's prey team is its own experiment
+        env = f"{env}{json.dumps(json.loads(kwargs), sort_keys=True)}"
+    return Run(path=path, env=env, method=args.get("exp_name") or "unnamed", seed=int(args["seed"]), args=args,
+               metrics=metrics)
+
+
+def find_runs(roots: list[str] | tuple[str, ...] | str) -> list[Run]:
+    """Every run folder directly inside the ``roots``; where one (env, method, seed) was run more
+    than once (a restart), the most advanced of them. Sorted by env, method order, seed."""
+    if isinstance(roots, str):
+        roots = [roots]
+    best: dict[tuple[str, str, int], Run] = {}
+    for root in roots:
+        if not os.path.isdir(root):
+            continue
+        for name in sorted(os.listdir(root)):
+            run = read_run(os.path.join(root, name))
+            if run is not None and (run.key not in best or run.env_steps > best[run.key].env_steps):
+                best[run.key] = run
+    order = {m: i for i, m in enumerate(METHODS)}
+    return sorted(best.values(), key=lambda r: (r.env, order.get(r.method, len(order)), r.method, r.seed))
+
+
+def label(method: str) -> str:
+    return LABELS.get(method, method)
+
+
+# ----------------------------------------------------------------------------- statistics over seeds
+
+def mean_ci(samples: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over seeds (axis 0) and its two-sided Student-t confidence interval,
+    mean +- t_{(1+c)/2, n-1} * s / sqrt(n) with s the sample standard deviation. With a single
+    seed there is no interval: low = high = mean."""
+    from scipy import stats
+
+    samples = np.asarray(samples, dtype=float)
+    n = samples.shape[0]
+    mean = samples.mean(axis=0)
+    if n < 2:
+        return mean, mean.copy(), mean.copy()
+    half = stats.t.ppf((1 + confidence) / 2, n - 1) * samples.std(axis=0, ddof=1) / np.sqrt(n)
+    return mean, mean - half, mean + half
+
+
+def aligned(runs: list[Run], metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """The runs' ``metric`` on one grid of env steps: every evaluation step up to the point all
+    runs reached, each run linearly interpolated onto it (runs with the same --eval-interval
+    evaluate at the same steps, so nothing is interpolated then). Returns (steps, values [runs, steps])."""
+    usable = [r for r in runs if metric in r.metrics and len(r.metrics["env_steps"])]
+    if not usable:
+        return np.zeros(0), np.zeros((0, 0))
+    end = min(r.metrics["env_steps"][-1] for r in usable)
+    steps = np.unique(np.concatenate([r.metrics["env_steps"] for r in usable]))
+    steps = steps[steps <= end]
+    values = np.stack([np.interp(steps, r.metrics["env_steps"], r.metrics[metric]) for r in usable])
+    return steps, values
+
+
+def final_value(run: Run, metric: str, last: int) -> float:
+    """A run's ``metric`` at the end of training: the mean of its last ``last`` evaluations."""
+    values = run.metrics.get(metric)
+    if values is None or not len(values):
+        return float("nan")
+    return float(np.mean(values[-last:]))
+
+
+def group(runs: list[Run]) -> dict[str, dict[str, list[Run]]]:
+    """runs by env, then by method (orders kept)."""
+    grouped: dict[str, dict[str, list[Run]]] = {}
+    for run in runs:
+        grouped.setdefault(run.env, {}).setdefault(run.method, []).append(run)
+    return grouped
+
+
+def summarize(runs: list[Run], metrics: tuple[str, ...], last: int) -> list[dict]:
+    """One row per (env, method): for each metric the end-of-training mean over seeds (each run
+    giving the mean of its last ``last`` evaluations) as ``metric`` and the 95% half-width as
+    ``metric_ci``; plus ``seeds`` and ``env_steps`` (the fewest steps any of the seeds reached)."""
+    if last < 1:
+        raise ValueError(f"--last must be >= 1, got {last}")
+    rows = []
+    for env, by_method in group(runs).items():
+        for method, method_runs in by_method.items():
+            row = {"env": env, "method": method, "seeds": len(method_runs),
+                   "env_steps": min(r.env_steps for r in method_runs)}
+            for metric in metrics:
+                mean, _, high = mean_ci(np.array([final_value(r, metric, last) for r in method_runs]))
+                row[metric], row[f"{metric}_ci"] = float(mean), float(high - mean)
+            rows.append(row)
+    return rows
+
+
+def write_rows(rows: list[dict], path: str) -> None:
+    """rows (dicts with the same keys) as a CSV file."""
+    import csv as csv_module
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w", newline="") as f:
+        writer = csv_module.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def save_figure(fig, out: str) -> None:
+    """A matplotlib figure as ``<out>.png`` and ``<out>.svg`` (folders made as needed), then closed."""
+    import matplotlib.pyplot as plt
+
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.tight_layout()
+    for ext in ("png", "svg"):
+        fig.savefig(f"{out}.{ext}", dpi=120)
+    plt.close(fig)

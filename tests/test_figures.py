@@ -1,0 +1,210 @@
+"""eval/'s tables and figures on hand-written run folders with known numbers, and on short real runs."""
+
+import csv
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import vbc
+from envs.combat.render import COMM
+from eval import beta_table, mpe_table, plot_beta_episode, plot_curves, render_battles, tradeoff
+from eval.runs import aligned, find_runs, mean_ci, read_metrics
+
+T_975_2 = 4.302652729911275  # Student t, 97.5% quantile, 2 degrees of freedom (3 seeds)
+
+
+def make_run(root, env, method, seed, steps, columns, stamp=0, env_kwargs="{}"):
+    """A run folder as vbc.py leaves it: args.json and metrics.csv (checkpoints left out)."""
+    path = os.path.join(str(root), f"{env}__{method}__{seed}__{stamp}")
+    os.makedirs(path)
+    with open(os.path.join(path, "args.json"), "w") as f:
+        json.dump({"env": env, "exp_name": method, "seed": seed, "env_kwargs": env_kwargs}, f)
+    fields = [f for f in vbc.METRIC_FIELDS if f != "env_steps"]
+    extra = [c for c in columns if c not in vbc.METRIC_FIELDS]
+    with open(os.path.join(path, "metrics.csv"), "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["env_steps", *fields, *extra])
+        for i, step in enumerate(steps):
+            writer.writerow([step, *(columns.get(c, [0.0] * len(steps))[i] for c in fields),
+                             *(columns[c][i] for c in extra)])
+    return path
+
+
+# ----------------------------------------------------------------------------- reading runs, statistics
+
+def test_mean_ci_is_the_student_t_interval():
+    mean, low, high = mean_ci(np.array([[0.2], [0.4], [0.6]]))
+    half = T_975_2 * 0.2 / math.sqrt(3)  # sample std of 0.2, 0.4, 0.6 is 0.2
+    assert mean[0] == pytest.approx(0.4)
+    assert low[0] == pytest.approx(0.4 - half) and high[0] == pytest.approx(0.4 + half)
+    mean, low, high = mean_ci(np.array([[0.7, 0.1]]))  # one seed: no interval
+    assert list(low) == list(mean) == list(high) == [0.7, 0.1]
+
+
+def test_find_runs_keeps_the_most_advanced_restart_and_skips_other_folders(tmp_path):
+    make_run(tmp_path, "3m", "vdn", 1, [0, 100], {"win_rate": [0.0, 0.5]}, stamp=1)
+    make_run(tmp_path, "3m", "vdn", 1, [0, 100, 200], {"win_rate": [0.0, 0.5, 0.75]}, stamp=2)
+    make_run(tmp_path, "3m", "vbc_vdn", 1, [0], {"win_rate": [0.25]})
+    os.makedirs(tmp_path / "logs")  # not a run folder
+    runs = find_runs(str(tmp_path))
+    assert [(r.method, r.env_steps) for r in runs] == [("vbc_vdn", 0), ("vdn", 200)]  # the paper's method order
+
+
+def test_a_row_cut_short_by_a_killed_run_is_skipped(tmp_path):
+    path = make_run(tmp_path, "3m", "vdn", 1, [0, 100], {"win_rate": [0.0, 0.5]})
+    with open(os.path.join(path, "metrics.csv"), "a") as f:
+        f.write("200,12,0.")  # the process died while writing
+    metrics = read_metrics(os.path.join(path, "metrics.csv"))
+    assert list(metrics["env_steps"]) == [0, 100] and list(metrics["win_rate"]) == [0.0, 0.5]
+
+
+def test_runs_evaluated_at_other_steps_are_interpolated_up_to_the_shortest(tmp_path):
+    make_run(tmp_path, "3m", "vdn", 1, [0, 100, 200, 300], {"win_rate": [0.0, 0.2, 0.4, 0.6]})
+    make_run(tmp_path, "3m", "vdn", 2, [0, 200], {"win_rate": [0.0, 0.8]})
+    steps, values = aligned(find_runs(str(tmp_path)), "win_rate")
+    assert list(steps) == [0, 100, 200]
+    np.testing.assert_allclose(values, [[0.0, 0.2, 0.4], [0.0, 0.4, 0.8]])
+
+
+# ----------------------------------------------------------------------------- curves and tables
+
+@pytest.fixture
+def grid(tmp_path):
+    """3s_vs_4z: VBC+VDN with three seeds, SchedNet with one; navigation: two methods."""
+    root = tmp_path / "runs"
+    for seed, wins in zip([1, 2, 3], [[0.0, 0.2, 0.5], [0.0, 0.4, 0.7], [0.0, 0.6, 0.9]], strict=True):
+        make_run(root, "3s_vs_4z", "vbc_vdn", seed, [0, 1000, 2000],
+                 {"win_rate": wins, "beta": [0.5, 0.1, 0.05 + 0.01 * seed]})
+    make_run(root, "3s_vs_4z", "schednet", 1, [0, 1000, 2000], {"win_rate": [0.0, 0.1, 0.3], "beta": [1 / 3] * 3})
+    for method, distance in (("vbc_vdn", [0.6, 0.4]), ("vdn", [0.6, 0.5])):
+        for seed, shift in ((1, 0.0), (2, 0.02)):
+            make_run(root, "navigation", method, seed, [0, 500],
+                     {"distance": [d + shift for d in distance], "collisions": [3.0, 1.0 + shift],
+                      "beta": [0.2, 0.1]})
+    for method, catches in (("vbc_vdn", [1.0, 6.0]), ("qmix", [1.0, 3.0])):
+        make_run(root, "predator_prey", method, 1, [0, 500], {"catches": catches})
+    return root
+
+
+def test_win_rate_curves_are_the_seed_mean_with_a_t_band(grid, tmp_path):
+    args = plot_curves.CurveArgs(runs=(str(grid),), out=str(tmp_path / "fig" / "win"), envs=("3s_vs_4z",))
+    rows = plot_curves.curves(args)
+    vbc_rows = [r for r in rows if r["method"] == "vbc_vdn"]
+    assert [r["env_steps"] for r in vbc_rows] == [0, 1000, 2000] and vbc_rows[0]["seeds"] == 3
+    final = vbc_rows[-1]
+    half = T_975_2 * 0.2 / math.sqrt(3)  # 0.5, 0.7, 0.9
+    assert final["mean"] == pytest.approx(0.7) and final["high"] - final["mean"] == pytest.approx(half)
+    sched = [r for r in rows if r["method"] == "schednet"][-1]
+    assert sched["mean"] == sched["low"] == sched["high"] == 0.3  # one seed, no band
+    plot_curves.plot(rows, args.metric, args.out, args.confidence)
+    plot_curves.write_csv(rows, args.out + ".csv")
+    assert Image.open(args.out + ".png").size[0] > 300 and os.path.getsize(args.out + ".svg") > 1000
+    assert len(list(csv.DictReader(open(args.out + ".csv")))) == len(rows)
+
+
+def test_curves_of_a_missing_metric_or_env_are_clear_errors(grid, tmp_path):
+    with pytest.raises(ValueError, match="has no column 'distance'"):
+        plot_curves.curves(plot_curves.CurveArgs(runs=(str(grid),), metric="distance", envs=("3s_vs_4z",)))
+    with pytest.raises(ValueError, match="no run folders found in .* for envs MMM"):
+        plot_curves.curves(plot_curves.CurveArgs(runs=(str(grid),), envs=("MMM",)))
+
+
+def test_beta_table_has_our_end_of_training_values_beside_the_papers(grid):
+    rows = beta_table.table(beta_table.TableArgs(runs=(str(grid),), last=1, envs=("3s_vs_4z",)))
+    found = {r["method"]: r for r in rows}
+    assert found["vbc_vdn"]["beta"] == pytest.approx(0.07)  # 0.06, 0.07, 0.08
+    assert found["vbc_vdn"]["beta_ci"] == pytest.approx(T_975_2 * 0.01 / math.sqrt(3))
+    assert found["vbc_vdn"]["win_rate"] == pytest.approx(0.7) and found["vbc_vdn"]["paper_beta"] == 0.0507
+    assert found["schednet"]["beta"] == pytest.approx(1 / 3) and found["schednet"]["seeds"] == 1
+    text = beta_table.markdown(rows, last=1)
+    assert "| VBC+VDN | 7.0% ± 2.5% (5.07%) |" in text and "| SchedNet | 33.3% (33.30%) |" in text
+    # --last 2 averages the last two evaluations of each seed: (0.2+0.5 + 0.4+0.7 + 0.6+0.9) / 6
+    rows = beta_table.table(beta_table.TableArgs(runs=(str(grid),), last=2, envs=("3s_vs_4z",)))
+    assert rows[0]["win_rate"] == pytest.approx(0.55)
+
+
+def test_mpe_table_navigation_and_predator_scores(grid):
+    rows = mpe_table.table(mpe_table.MpeTableArgs(runs=(str(grid),), last=1), reference_catches=3.0)
+    nav = {r["method"]: r for r in rows if r["env"] == "navigation"}
+    assert nav["vbc_vdn"]["distance"] == pytest.approx(0.41) and nav["vdn"]["distance"] == pytest.approx(0.51)
+    assert nav["vbc_vdn"]["collisions"] == pytest.approx(1.01) and nav["vbc_vdn"]["paper_distance"] == 2.687
+    pp = {r["method"]: r for r in rows if r["env"] == "predator_prey"}
+    assert pp["vbc_vdn"]["normalized_score"] == pytest.approx(2.0) and pp["qmix"]["normalized_score"] == 1.0
+    text = mpe_table.markdown(rows, last=1)
+    assert "| VBC+VDN | 2 | 500 | 0.410 ± " in text and "(2.687)" in text
+    assert "| QMIX | 1 | 500 | 3.00 | 1.000 |" in text
+
+
+# ----------------------------------------------------------------------------- figures of trained models
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """Short real 3m runs: VBC (with its protocol) and FC (always talking)."""
+    root = tmp_path_factory.mktemp("models")
+    paths = {}
+    for comm in ("vbc", "full"):
+        run_dir = vbc.train(vbc.Args(env="3m", comm=comm, total_timesteps=400, eval_interval=400, eval_episodes=4,
+                                     num_envs=4, batch_size=4, train_every_episodes=2, run_dir=str(root), seed=2))
+        paths[comm] = os.path.join(run_dir, "model.pt")
+    return paths
+
+
+def test_beta_over_an_episode_is_g_over_r_at_each_step(models, tmp_path):
+    args = plot_beta_episode.BetaEpisodeArgs(models=(models["full"], models["vbc"]), out=str(tmp_path / "b"),
+                                             episodes=8)
+    rows = plot_beta_episode.curves(args)
+    full = [r for r in rows if r["method"] == "fc"]
+    # Everyone is alive at the first step, and everyone talks to everyone: g_1 = R.
+    assert full[0]["step"] == 1 and full[0]["episodes"] == 8 and full[0]["mean"] == full[0]["low"] == 1.0
+    assert all(0.0 <= r["mean"] <= 1.0 for r in rows) and all(r["episodes"] >= args.min_episodes for r in rows)
+    fractions, _ = plot_beta_episode.communication_by_step(models["vbc"], 8, seed=args.seed)
+    for r in (r for r in rows if r["method"] == "vbc_vdn"):  # the curve is the running episodes' mean
+        assert r["mean"] == pytest.approx(np.nanmean(fractions[:, r["step"] - 1]))
+    plot_beta_episode.plot(rows, args.out)
+    assert os.path.getsize(args.out + ".png") > 0
+
+
+def test_battle_render_draws_who_talks(models, tmp_path):
+    def comm_pixels(path):
+        frames = []
+        with Image.open(path) as gif:
+            for k in range(gif.n_frames):
+                gif.seek(k)
+                frames.append(np.asarray(gif.convert("RGB")))
+        return frames, [int((np.abs(f.astype(int) - COMM).sum(-1) < 30).sum()) for f in frames]
+
+    out = str(tmp_path / "full")
+    result = render_battles.render(render_battles.RenderArgs(model=models["full"], out=out, panels=3))
+    frames, talking = comm_pixels(out + ".gif")
+    assert len(frames) == result["steps"] and talking[0] > 0  # all three marines talk at step 1
+    strip = Image.open(out + ".png")
+    assert strip.size[0] > 3 * frames[0].shape[1]  # three panels side by side
+    run_dir = vbc.train(vbc.Args(env="signal", total_timesteps=64, eval_interval=64, eval_episodes=2,
+                                 num_envs=2, batch_size=2, run_dir=str(tmp_path), seed=1))
+    with pytest.raises(ValueError, match="only combat scenarios can be rendered"):
+        render_battles.render(render_battles.RenderArgs(model=os.path.join(run_dir, "model.pt"), out=out))
+
+
+def test_pareto_front_marks_the_undominated_settings():
+    win = np.array([0.9, 0.9, 0.5, 0.95, 0.4])
+    beta = np.array([0.1, 0.2, 0.05, 0.9, 0.05])
+    # 0.9 at 0.2 is beaten by 0.9 at 0.1; 0.4 at 0.05 by 0.5 at 0.05
+    assert list(tradeoff.pareto_front(win, beta)) == [True, False, True, True, False]
+
+
+def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, tmp_path):
+    rows = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1,), delta2=(1e-3,), episodes=4))
+    assert len(rows) == 4
+    full = next(r for r in rows if r["delta1"] == math.inf)
+    silent = next(r for r in rows if r["delta1"] == -math.inf)
+    # Everyone talks when asked by everyone (only the dead stay silent): the most beta of all settings.
+    assert silent["beta"] == 0.0 and full["beta"] == max(r["beta"] for r in rows) > 0.0
+    assert sum(r["own"] for r in rows) == 1
+    assert any(r["pareto"] for r in rows)
+    tradeoff.plot(rows, "test", str(tmp_path / "t"))
+    with pytest.raises(ValueError, match="the trade-off needs a VBC model"):
+        tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["full"]))

@@ -1,0 +1,129 @@
+"""The experiment runner's plan, skip and resume, on a fake training command."""
+
+import json
+import os
+import sys
+
+import pytest
+
+from eval import run_experiments
+from eval.runs import METHODS, find_runs
+
+# A stand-in for vbc.py: the same flags and run-folder layout, a metrics row every 100 steps, a
+# checkpoint file after each, and it dies at FAKE_DIE_AT="method:seed:step" to test resuming.
+FAKE_VBC = r'''
+import argparse, json, os, sys, time
+p = argparse.ArgumentParser()
+for flag in ("--env", "--exp-name", "--run-dir", "--resume", "--comm", "--mixer", "--eval-interval"):
+    p.add_argument(flag)
+p.add_argument("--seed", type=int)
+p.add_argument("--total-timesteps", type=int)
+a = p.parse_args()
+with open(os.environ["FAKE_CALLS"], "a") as f:
+    f.write(json.dumps({"argv": sys.argv[1:], "threads": os.environ.get("OMP_NUM_THREADS")}) + "\n")
+if a.resume:
+    path = os.path.dirname(a.resume)
+    saved = json.load(open(os.path.join(path, "args.json")))
+    step = int(open(a.resume).read())
+else:
+    saved = {"env": a.env, "exp_name": a.exp_name, "seed": a.seed, "env_kwargs": "{}", "comm": a.comm,
+             "mixer": a.mixer}
+    path = os.path.join(a.run_dir, f"{a.env}__{a.exp_name}__{a.seed}__{time.time_ns()}")
+    os.makedirs(path)
+    open(os.path.join(path, "metrics.csv"), "w").write("env_steps,win_rate,beta\n")
+    step = -100
+json.dump(saved, open(os.path.join(path, "args.json"), "w"))
+die = os.environ.get("FAKE_DIE_AT", "::").split(":")
+while step < a.total_timesteps:
+    step += 100
+    open(os.path.join(path, "metrics.csv"), "a").write(f"{step},0.5,0.1\n")
+    open(os.path.join(path, "checkpoint.pt"), "w").write(str(step))
+    if [saved["exp_name"], str(saved["seed"]), str(step)] == die:
+        sys.exit(3)
+'''
+
+
+@pytest.fixture
+def fake(tmp_path, monkeypatch):
+    script = tmp_path / "fake_vbc.py"
+    script.write_text(FAKE_VBC)
+    calls = tmp_path / "calls.jsonl"
+    monkeypatch.setenv("FAKE_CALLS", str(calls))
+
+    def runner(**overrides):
+        settings = dict(envs=("3m",), methods=("vbc_vdn", "vdn"), seeds=2, total_timesteps=300,
+                        run_dir=str(tmp_path / "runs"), jobs=2, threads_per_run=1, poll_seconds=0.05,
+                        command=f"{sys.executable} {script}")
+        settings.update(overrides)
+        return run_experiments.RunnerArgs(**settings)
+
+    def read_calls():
+        if not calls.exists():
+            return []
+        lines = [json.loads(line) for line in calls.read_text().splitlines()]
+        calls.unlink()
+        return lines
+
+    return runner, read_calls
+
+
+def test_a_grid_runs_each_method_with_its_flags(fake):
+    runner, calls = fake
+    outcome = run_experiments.run_grid(runner())
+    assert sorted(outcome["finished"]) == ["3m__vbc_vdn__1", "3m__vbc_vdn__2", "3m__vdn__1", "3m__vdn__2"]
+    made = calls()
+    assert len(made) == 4 and all(c["threads"] == "1" for c in made)
+    vdn = next(c["argv"] for c in made if "vdn" == c["argv"][c["argv"].index("--exp-name") + 1])
+    assert vdn[vdn.index("--comm") + 1] == "none" and vdn[vdn.index("--mixer") + 1] == "vdn"
+    assert [(r.method, r.seed, r.env_steps) for r in find_runs(runner().run_dir)] == \
+        [("vbc_vdn", 1, 300), ("vbc_vdn", 2, 300), ("vdn", 1, 300), ("vdn", 2, 300)]
+
+
+def test_finished_runs_are_skipped_and_cut_ones_resumed(fake, monkeypatch):
+    runner, calls = fake
+    monkeypatch.setenv("FAKE_DIE_AT", "vdn:2:100")
+    outcome = run_experiments.run_grid(runner())
+    assert outcome["failed"] == ["3m__vdn__2"] and len(outcome["finished"]) == 3
+    calls()
+    monkeypatch.delenv("FAKE_DIE_AT")
+
+    statuses = {j.name: j.status for j in run_experiments.plan(runner())}
+    assert statuses == {"3m__vbc_vdn__1": "done", "3m__vbc_vdn__2": "done", "3m__vdn__1": "done",
+                        "3m__vdn__2": "resume"}
+    outcome = run_experiments.run_grid(runner())
+    assert outcome == {"skipped": ["3m__vbc_vdn__1", "3m__vbc_vdn__2", "3m__vdn__1"], "finished": ["3m__vdn__2"],
+                       "failed": []}
+    (resumed,) = calls()
+    assert "--resume" in resumed["argv"] and "--env" not in resumed["argv"]
+    (run,) = [r for r in find_runs(runner().run_dir) if r.key == ("3m", "vdn", 2)]
+    assert list(run.metrics["env_steps"]) == [0, 100, 200, 300]  # nothing repeated, nothing lost
+
+    assert run_experiments.run_grid(runner())["skipped"] and calls() == []  # all done: nothing runs
+    # A larger budget extends every run from its checkpoint.
+    assert {j.status for j in run_experiments.plan(runner(total_timesteps=500))} == {"resume"}
+
+
+def test_extra_vbc_flags_reach_new_runs(fake):
+    runner, calls = fake
+    run_experiments.run_grid(runner(methods=("fc",), seeds=1, vbc_args="--eval-interval 100"))
+    (call,) = calls()
+    assert call["argv"][-2:] == ["--eval-interval", "100"]
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"methods": ("vbc", "fc")}, "unknown method.*vbc; known methods: " + ", ".join(METHODS)),
+    ({"envs": ("4m",)}, "unknown env '4m'"),
+    ({"seeds": 0}, "--seeds must be >= 1"),
+    ({"jobs": 0}, "--jobs must be >= 1"),
+])
+def test_bad_grids_are_clear_errors(fake, overrides, message):
+    runner, _ = fake
+    with pytest.raises(ValueError, match=message):
+        run_experiments.plan(runner(**overrides))
+
+
+def test_the_dry_run_starts_nothing(fake, capsys):
+    runner, calls = fake
+    run_experiments.run_grid(runner(dry_run=True))
+    assert calls() == [] and not os.path.exists(os.path.join(runner().run_dir, "logs"))
+    assert "new    3m__vdn__2" in capsys.readouterr().out
