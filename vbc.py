@@ -751,14 +751,14 @@ def train(args: Args) -> str:
 
     from torch.utils.tensorboard import SummaryWriter  # imported here: slow to import, only for runs
 
-    writer = SummaryWriter(run_dir)
-    if args.track:
+    if args.track:  # before the SummaryWriter exists: wandb mirrors the writers made after its init
         try:
             import wandb
         except ImportError:
             raise ValueError("--track needs Weights & Biases: pip install wandb") from None
         wandb.init(project=args.wandb_project, config=dataclasses.asdict(args), name=os.path.basename(run_dir),
-                   sync_tensorboard=True, resume="allow")
+                   id=os.path.basename(run_dir).replace("__", "-"), sync_tensorboard=True, resume="allow")
+    writer = SummaryWriter(run_dir)
 
     # Acting state of the E training envs; a resumed run starts fresh episodes.
     obs, state, avail = env.reset(seed=args.seed + progress["episodes"])
@@ -830,6 +830,8 @@ def train(args: Args) -> str:
         run_evaluation()
     bar.close()
     writer.close()
+    if args.track:
+        wandb.finish()
     return run_dir
 
 

@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -313,3 +314,9 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
         vbc.train(args(env="2s3z", resume=os.path.join(run_dir, "checkpoint.pt")))
     with pytest.raises(ValueError, match="holds only a trained model; resume from the run's checkpoint.pt"):
         vbc.train(args(resume=os.path.join(run_dir, "model.pt")))
+
+
+def test_tracking_without_wandb_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "wandb", None)  # as if not installed: import raises ImportError
+    with pytest.raises(ValueError, match="--track needs Weights & Biases: pip install wandb"):
+        short_run(tmp_path, track=True)
