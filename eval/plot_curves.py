@@ -6,7 +6,9 @@ steps, one panel per scenario, one line per method, the mean over seeds with a 9
     python eval/plot_curves.py --runs results/runs --metric distance --envs navigation --out results/navigation
 
 The band is a Student-t interval over seeds at each evaluation step (eval/runs.py: mean_ci):
-mean +- t_{0.975, n-1} s / sqrt(n). Writes ``<out>.png``, ``<out>.svg`` and ``<out>.csv`` (env,
+mean +- t_{0.975, n-1} s / sqrt(n). ``--smooth k`` first replaces each seed's value at an
+evaluation by the mean of its last k evaluations (a trailing window, so nothing comes from the
+future). Writes ``<out>.png``, ``<out>.svg`` and ``<out>.csv`` (env,
 method, env_steps, mean, low, high, seeds).
 """
 
@@ -22,6 +24,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only; no display needed
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -49,12 +52,17 @@ class CurveArgs:
     """lines to draw (default: every method found)"""
     confidence: float = 0.95
     """confidence level of the band"""
+    smooth: int = 1
+    """average each seed over its last this many evaluations first (1: raw; one evaluation is only
+    --eval-episodes battles, so single points are noisy)"""
 
 
 def curves(args: CurveArgs) -> list[dict]:
     """The rows of the CSV: one per (env, method, evaluation step)."""
     if not 0 < args.confidence < 1:
         raise ValueError(f"--confidence must be between 0 and 1, got {args.confidence}")
+    if args.smooth < 1:
+        raise ValueError(f"--smooth must be >= 1, got {args.smooth}")
     runs = [r for r in find_runs(args.runs) if (not args.envs or r.env in args.envs)
             and (not args.methods or r.method in args.methods)]
     if not runs:
@@ -68,13 +76,22 @@ def curves(args: CurveArgs) -> list[dict]:
                 raise ValueError(f"metrics.csv of {env} {method} has no column {args.metric!r}; it has "
                                  f"{', '.join(method_runs[0].metrics)}")
             steps, values = aligned(method_runs, args.metric)
+            values = trailing_mean(values, args.smooth)
             mean, low, high = mean_ci(values, args.confidence)
             rows += [{"env": env, "method": method, "env_steps": int(s), "mean": m, "low": lo, "high": hi,
                       "seeds": len(values)} for s, m, lo, hi in zip(steps, mean, low, high, strict=True)]
     return rows
 
 
-def plot(rows: list[dict], metric: str, out: str, confidence: float) -> None:
+def trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """Each column replaced by the mean of itself and the ``window - 1`` columns before it."""
+    sums = np.cumsum(np.pad(values, ((0, 0), (1, 0))), axis=1)
+    ends = np.arange(1, values.shape[1] + 1)
+    starts = np.maximum(ends - window, 0)
+    return (sums[:, ends] - sums[:, starts]) / (ends - starts)
+
+
+def plot(rows: list[dict], metric: str, out: str, confidence: float, smooth: int = 1) -> None:
     env_names = list(dict.fromkeys(r["env"] for r in rows))
     cols = min(3, len(env_names))
     nrows = math.ceil(len(env_names) / cols)
@@ -87,8 +104,10 @@ def plot(rows: list[dict], metric: str, out: str, confidence: float) -> None:
             color = colors.setdefault(method, f"C{len(colors)}")
             ax.plot(steps, [r["mean"] for r in part], color=color,
                     label=f"{label(method)} ({part[0]['seeds']} seeds)")
-            ax.fill_between(steps, [r["low"] for r in part], [r["high"] for r in part], color=color, alpha=0.2,
-                            linewidth=0)
+            low, high = np.array([r["low"] for r in part]), np.array([r["high"] for r in part])
+            if metric in ("win_rate", "beta"):  # a rate's band is drawn inside [0, 1]; the CSV keeps it whole
+                low, high = low.clip(0, 1), high.clip(0, 1)
+            ax.fill_between(steps, low, high, color=color, alpha=0.2, linewidth=0)
         ax.set_title(env)
         ax.set_xlabel("environment steps")
         ax.set_ylabel(METRIC_TITLES.get(metric, metric))
@@ -98,7 +117,9 @@ def plot(rows: list[dict], metric: str, out: str, confidence: float) -> None:
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(env_names):]:
         ax.set_visible(False)
-    fig.suptitle(f"{METRIC_TITLES.get(metric, metric)}: mean over seeds, {confidence:.0%} t-interval", fontsize=10)
+    window = f", each seed averaged over its last {smooth} evaluations" if smooth > 1 else ""
+    fig.suptitle(f"{METRIC_TITLES.get(metric, metric)}: mean over seeds, {confidence:.0%} t-interval{window}",
+                 fontsize=10)
     save_figure(fig, out)
 
 
@@ -115,7 +136,7 @@ def main() -> None:
         rows = curves(args)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
-    plot(rows, args.metric, args.out, args.confidence)
+    plot(rows, args.metric, args.out, args.confidence, args.smooth)
     write_csv(rows, args.out + ".csv")
     print(f"wrote {args.out}.png, {args.out}.svg and {args.out}.csv")
 

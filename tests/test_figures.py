@@ -106,6 +106,15 @@ def test_win_rate_curves_are_the_seed_mean_with_a_t_band(grid, tmp_path):
     assert len(list(csv.DictReader(open(args.out + ".csv")))) == len(rows)
 
 
+def test_smoothing_averages_each_seed_over_its_last_evaluations(grid):
+    args = plot_curves.CurveArgs(runs=(str(grid),), envs=("3s_vs_4z",), methods=("vbc_vdn",), smooth=2)
+    means = [r["mean"] for r in plot_curves.curves(args)]
+    # seed means per step: 0, 0.4, 0.7; trailing pairs: 0, 0.2, 0.55
+    assert means == pytest.approx([0.0, 0.2, 0.55])
+    with pytest.raises(ValueError, match="--smooth must be >= 1"):
+        plot_curves.curves(plot_curves.CurveArgs(runs=(str(grid),), smooth=0))
+
+
 def test_curves_of_a_missing_metric_or_env_are_clear_errors(grid, tmp_path):
     with pytest.raises(ValueError, match="has no column 'distance'"):
         plot_curves.curves(plot_curves.CurveArgs(runs=(str(grid),), metric="distance", envs=("3s_vs_4z",)))
