@@ -85,6 +85,8 @@ def curves(args: CurveArgs) -> list[dict]:
 
 def trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
     """Each column replaced by the mean of itself and the ``window - 1`` columns before it."""
+    if window == 1:
+        return values
     sums = np.cumsum(np.pad(values, ((0, 0), (1, 0))), axis=1)
     ends = np.arange(1, values.shape[1] + 1)
     starts = np.maximum(ends - window, 0)
