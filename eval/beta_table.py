@@ -53,7 +53,7 @@ def table(args: TableArgs) -> list[dict]:
     runs = [r for r in find_runs(args.runs) if not args.envs or r.env in args.envs]
     if not runs:
         raise ValueError(f"no run folders found in {', '.join(args.runs)}")
-    rows = summarize(runs, ("win_rate", "beta"), args.last)
+    rows = summarize(runs, ("win_rate", "beta"), args.last, args.envs)
     for row in rows:
         row["paper_beta"] = PAPER_BETA.get(row["env"], {}).get(row["method"], float("nan"))
     return rows

@@ -70,7 +70,7 @@ def curves(args: CurveArgs) -> list[dict]:
                          + (f" for envs {', '.join(args.envs)}" if args.envs else "")
                          + (f" and methods {', '.join(args.methods)}" if args.methods else ""))
     rows = []
-    for env, by_method in group(runs).items():
+    for env, by_method in group(runs, args.envs).items():
         for method, method_runs in by_method.items():
             if not any(args.metric in r.metrics for r in method_runs):
                 raise ValueError(f"metrics.csv of {env} {method} has no column {args.metric!r}; it has "

@@ -155,22 +155,23 @@ def final_value(run: Run, metric: str, last: int) -> float:
     return float(np.mean(values[-last:]))
 
 
-def group(runs: list[Run]) -> dict[str, dict[str, list[Run]]]:
-    """runs by env, then by method (orders kept)."""
+def group(runs: list[Run], env_order: tuple[str, ...] | list[str] = ()) -> dict[str, dict[str, list[Run]]]:
+    """runs by env (in ``env_order`` where given, the rest after it), then by method (orders kept)."""
     grouped: dict[str, dict[str, list[Run]]] = {}
     for run in runs:
         grouped.setdefault(run.env, {}).setdefault(run.method, []).append(run)
-    return grouped
+    rank = {env: i for i, env in enumerate(env_order)}
+    return dict(sorted(grouped.items(), key=lambda item: rank.get(item[0], len(rank))))
 
 
-def summarize(runs: list[Run], metrics: tuple[str, ...], last: int) -> list[dict]:
+def summarize(runs: list[Run], metrics: tuple[str, ...], last: int, env_order: tuple[str, ...] = ()) -> list[dict]:
     """One row per (env, method): for each metric the end-of-training mean over seeds (each run
     giving the mean of its last ``last`` evaluations) as ``metric`` and the 95% half-width as
     ``metric_ci``; plus ``seeds`` and ``env_steps`` (the fewest steps any of the seeds reached)."""
     if last < 1:
         raise ValueError(f"--last must be >= 1, got {last}")
     rows = []
-    for env, by_method in group(runs).items():
+    for env, by_method in group(runs, env_order).items():
         for method, method_runs in by_method.items():
             row = {"env": env, "method": method, "seeds": len(method_runs),
                    "env_steps": min(r.env_steps for r in method_runs)}

@@ -115,6 +115,13 @@ def test_smoothing_averages_each_seed_over_its_last_evaluations(grid):
         plot_curves.curves(plot_curves.CurveArgs(runs=(str(grid),), smooth=0))
 
 
+def test_panels_and_columns_follow_the_order_of_envs_asked_for(grid):
+    rows = plot_curves.curves(plot_curves.CurveArgs(runs=(str(grid),), metric="beta", envs=("navigation", "3s_vs_4z")))
+    assert list(dict.fromkeys(r["env"] for r in rows)) == ["navigation", "3s_vs_4z"]
+    rows = beta_table.table(beta_table.TableArgs(runs=(str(grid),), envs=("navigation", "3s_vs_4z")))
+    assert list(dict.fromkeys(r["env"] for r in rows)) == ["navigation", "3s_vs_4z"]
+
+
 def test_curves_of_a_missing_metric_or_env_are_clear_errors(grid, tmp_path):
     with pytest.raises(ValueError, match="has no column 'distance'"):
         plot_curves.curves(plot_curves.CurveArgs(runs=(str(grid),), metric="distance", envs=("3s_vs_4z",)))

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Every figure and table in results/, from the run folders in results/runs (made by run_grid.sh).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+runs="--runs results/runs"
+combat="3m 2s3z 3s_vs_4z"
+curves="python eval/plot_curves.py $runs --smooth 5"
+$curves --envs $combat --out results/win_rate
+$curves --envs $combat --metric return --out results/return
+$curves --envs $combat --metric beta --out results/beta_curves
+$curves --envs navigation --metric distance --out results/navigation_distance
+python eval/beta_table.py $runs --envs $combat --out results/beta_table
+python eval/mpe_table.py $runs --out results/mpe_table
+# Figures of single trained models: seed 1 of VBC+VDN and VBC+QMIX on each combat scenario.
+for env in $combat; do
+  vdn=$(ls -d results/runs/${env}__vbc_vdn__1__* | tail -1)/model.pt
+  qmix=$(ls -d results/runs/${env}__vbc_qmix__1__* | tail -1)/model.pt
+  python eval/plot_beta_episode.py --models "$vdn" "$qmix" --out results/beta_episode_$env
+  python eval/render_battles.py --model "$vdn" --out results/battle_$env
+  python eval/tradeoff.py --checkpoint "$vdn" --out results/tradeoff_$env
+done
