@@ -26,6 +26,7 @@ matplotlib.use("Agg")  # files only; no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import tyro  # noqa: E402
+from matplotlib.ticker import EngFormatter  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -112,6 +113,7 @@ def plot(rows: list[dict], metric: str, out: str, confidence: float, smooth: int
             ax.fill_between(steps, low, high, color=color, alpha=0.2, linewidth=0)
         ax.set_title(env)
         ax.set_xlabel("environment steps")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 200k, 1M: long step counts would overlap
         ax.set_ylabel(METRIC_TITLES.get(metric, metric))
         if metric in ("win_rate", "beta"):
             ax.set_ylim(-0.02, 1.02)
