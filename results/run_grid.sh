@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The grid behind results/: every (env, method, seed) trained by eval/run_experiments.py, two runs
+# at once with one thread each on a 2-core machine. Budgets are what one working session allowed
+# (see README "Reproduction report"); running this again skips finished runs and resumes cut ones.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+runner="python eval/run_experiments.py --seeds 3 --run-dir results/runs"
+# A failed run does not stop the grid; the next invocation of this script resumes it.
+short="--eval-interval=10000 --epsilon-anneal-steps=50000"
+$runner --envs 3m --total-timesteps 250000 --vbc-args="$short"
+$runner --envs navigation --total-timesteps 100000 --vbc-args="$short"
+$runner --envs 2s3z --total-timesteps 400000
+$runner --envs 3s_vs_4z --total-timesteps 600000
