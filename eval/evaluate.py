@@ -1,6 +1,6 @@
 """Re-run a trained model's execution protocol with other thresholds: win rate and beta.
 
-    python eval/evaluate.py --checkpoint runs/3s_vs_4z__vbc__1__.../checkpoint.pt --delta1 0.1 --delta2 0.01
+    python eval/evaluate.py --checkpoint runs/3s_vs_4z__vbc_vdn__1__.../model.pt --delta1 0.1 --delta2 0.01
     python eval/evaluate.py --checkpoint PATH --delta1 0 0.05 0.1 0.2 --delta2 0.001 0.01   # a grid
     python eval/evaluate.py --checkpoint PATH --comm full        # the same model, always talking
     python eval/evaluate.py --checkpoint PATH --drop-prob 0.3    # 30% of the replies are lost
@@ -33,7 +33,7 @@ class EvalArgs:
     """Evaluate a vbc.py checkpoint under other communication settings."""
 
     checkpoint: str
-    """path of a checkpoint.pt written by vbc.py"""
+    """path of a checkpoint.pt or model.pt written by vbc.py"""
     delta1: tuple[float, ...] = ()
     """VBC request thresholds to try (default: the run's own)"""
     delta2: tuple[float, ...] = ()
