@@ -11,3 +11,4 @@ $runner --envs 3m --total-timesteps 250000 --vbc-args="$short"
 $runner --envs navigation --total-timesteps 100000 --vbc-args="$short"
 $runner --envs 2s3z --total-timesteps 400000
 $runner --envs 3s_vs_4z --total-timesteps 600000
+$runner --envs predator_prey --total-timesteps 50000 --vbc-args="$short"
