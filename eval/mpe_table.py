@@ -111,8 +111,7 @@ def main() -> None:
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out + ".md", "w") as f:
         f.write(text)
-    keys = list(dict.fromkeys(k for r in rows for k in r))
-    write_rows([{k: r.get(k, "") for k in keys} for r in rows], args.out + ".csv")
+    write_rows(rows, args.out + ".csv")
     print(text)
 
 

@@ -14,7 +14,6 @@ method, env_steps, mean, low, high, seeds).
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 import sys
@@ -30,7 +29,7 @@ from matplotlib.ticker import EngFormatter  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import aligned, find_runs, group, label, mean_ci, save_figure  # noqa: E402
+from eval.runs import aligned, find_runs, group, label, mean_ci, save_figure, write_rows  # noqa: E402
 
 METRIC_TITLES = {"win_rate": "test win rate", "return": "test return", "beta": "beta (communication overhead)",
                  "distance": "average distance to landmarks", "collisions": "collisions per episode",
@@ -127,13 +126,6 @@ def plot(rows: list[dict], metric: str, out: str, confidence: float, smooth: int
     save_figure(fig, out)
 
 
-def write_csv(rows: list[dict], path: str) -> None:
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["env", "method", "env_steps", "mean", "low", "high", "seeds"])
-        writer.writeheader()
-        writer.writerows(rows)
-
-
 def main() -> None:
     args = tyro.cli(CurveArgs)
     try:
@@ -141,7 +133,7 @@ def main() -> None:
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
     plot(rows, args.metric, args.out, args.confidence, args.smooth)
-    write_csv(rows, args.out + ".csv")
+    write_rows(rows, args.out + ".csv")
     print(f"wrote {args.out}.png, {args.out}.svg and {args.out}.csv")
 
 

@@ -183,12 +183,11 @@ def summarize(runs: list[Run], metrics: tuple[str, ...], last: int, env_order: t
 
 
 def write_rows(rows: list[dict], path: str) -> None:
-    """rows (dicts with the same keys) as a CSV file."""
-    import csv as csv_module
-
+    """rows as a CSV file: a column for every key of any row (in order of appearance), empty
+    where a row lacks it."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w", newline="") as f:
-        writer = csv_module.DictWriter(f, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for row in rows for k in row)), restval="")
         writer.writeheader()
         writer.writerows(rows)
 

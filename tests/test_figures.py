@@ -12,7 +12,7 @@ from PIL import Image
 import vbc
 from envs.combat.render import COMM
 from eval import beta_table, mpe_table, plot_beta_episode, plot_curves, render_battles, tradeoff
-from eval.runs import aligned, find_runs, mean_ci, read_metrics
+from eval.runs import aligned, find_runs, mean_ci, read_metrics, write_rows
 
 T_975_2 = 4.302652729911275  # Student t, 97.5% quantile, 2 degrees of freedom (3 seeds)
 
@@ -101,7 +101,7 @@ def test_win_rate_curves_are_the_seed_mean_with_a_t_band(grid, tmp_path):
     sched = [r for r in rows if r["method"] == "schednet"][-1]
     assert sched["mean"] == sched["low"] == sched["high"] == 0.3  # one seed, no band
     plot_curves.plot(rows, args.metric, args.out, args.confidence)
-    plot_curves.write_csv(rows, args.out + ".csv")
+    write_rows(rows, args.out + ".csv")
     assert Image.open(args.out + ".png").size[0] > 300 and os.path.getsize(args.out + ".svg") > 1000
     assert len(list(csv.DictReader(open(args.out + ".csv")))) == len(rows)
 
@@ -224,3 +224,11 @@ def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, t
     tradeoff.plot(rows, "test", str(tmp_path / "t"))
     with pytest.raises(ValueError, match="the trade-off needs a VBC model"):
         tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["full"]))
+
+
+def test_rows_with_other_keys_share_one_csv(tmp_path):
+    write_rows([{"env": "navigation", "distance": 0.4}, {"env": "predator_prey", "catches": 3.0}],
+               str(tmp_path / "t.csv"))
+    assert list(csv.DictReader(open(tmp_path / "t.csv"))) == [
+        {"env": "navigation", "distance": "0.4", "catches": ""},
+        {"env": "predator_prey", "distance": "", "catches": "3.0"}]
