@@ -158,6 +158,11 @@ def method_name(comm: str, mixer: str) -> str:
     return base if mixer == "vdn" else f"{base}_{mixer}"  # the paper's FC and SchedNet use VDN
 
 
+def default_schednet_k(n_agents: int) -> int:
+    """SchedNet's broadcasters per step when --schednet-k is not given: about half the agents."""
+    return max(1, n_agents // 2)
+
+
 def resolve_args(args: Args, n_agents: int) -> Args:
     """Fill the scenario defaults and refuse inconsistent settings with a clear message."""
     row = DEFAULTS.get(envs.canonical_name(args.env), FALLBACK_DEFAULTS)
@@ -171,7 +176,7 @@ def resolve_args(args: Args, n_agents: int) -> Args:
         lambda_var = row[0] if args.comm == "vbc" else 0.0
     if not math.isfinite(lambda_var) or lambda_var < 0:
         raise ValueError(f"--lambda-var must be a finite number >= 0, got {lambda_var}")
-    k = args.schednet_k if args.schednet_k is not None else max(1, n_agents // 2)
+    k = args.schednet_k if args.schednet_k is not None else default_schednet_k(n_agents)
     if args.comm == "schednet" and not 1 <= k <= n_agents:
         raise ValueError(f"--schednet-k must be between 1 and the number of agents ({n_agents}), got {k}")
     for name in ("total_timesteps", "num_envs", "buffer_size", "batch_size", "train_every_episodes",
@@ -580,9 +585,16 @@ def write_metrics_row(path: str, row: dict[str, float]) -> None:
         writer.writerow([row.get(k, float("nan")) for k in fields])
 
 
+def save_atomically(payload: dict, path: str) -> None:
+    """torch.save to a temporary file, then rename: a run killed mid-write leaves the old file whole."""
+    tmp = path + ".tmp"
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
 def save_checkpoint(path: str, learner: Learner, buffer: EpisodeBuffer, progress: dict, env_name: str,
                     dims: dict, args: Args, rng: np.random.Generator) -> None:
-    """Everything a killed run needs to go on, written to a temporary file and then renamed."""
+    """Everything a killed run needs to go on, written atomically."""
     payload = {
         "format": CHECKPOINT_FORMAT, "env": env_name, "dims": dims, "args": dataclasses.asdict(args),
         "agent": learner.agent.state_dict(), "mixer": learner.mixer.state_dict(),
@@ -591,19 +603,15 @@ def save_checkpoint(path: str, learner: Learner, buffer: EpisodeBuffer, progress
         "buffer": {"episodes": buffer.episodes, "next_slot": buffer.next_slot},
         "rng": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state(), "python": random.getstate()},
     }
-    tmp = path + ".tmp"
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    save_atomically(payload, path)
 
 
 def save_model(path: str, learner: Learner, env_name: str, dims: dict, args: Args) -> None:
-    """Only the trained networks and the run's settings (tens of kB, unlike checkpoint.pt with its
+    """Only the trained networks and the run's settings (some 100-200 kB, unlike checkpoint.pt with its
     replay buffer): what evaluate.py, the figures and a shared result need."""
     payload = {"format": CHECKPOINT_FORMAT, "env": env_name, "dims": dims, "args": dataclasses.asdict(args),
                "agent": learner.agent.state_dict(), "mixer": learner.mixer.state_dict()}
-    tmp = path + ".tmp"
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    save_atomically(payload, path)
 
 
 def load_checkpoint(path: str) -> dict:
@@ -649,7 +657,7 @@ class GreedyPolicy:
             raise ValueError(f"checkpoint {path!r} was trained with {dims[0]} agents and {dims[2]} actions on other "
                              f"observations; this team has {n_agents} agents, {n_actions} actions, obs size {obs_dim}")
         if self.args.comm == "schednet" and self.args.schednet_k is None:
-            self.args = dataclasses.replace(self.args, schednet_k=max(1, n_agents // 2))
+            self.args = dataclasses.replace(self.args, schednet_k=default_schednet_k(n_agents))
         self.n_agents = n_agents
         self.h = torch.zeros(num_envs * n_agents, self.args.hidden_dim)
         self.last = np.zeros((num_envs, n_agents), dtype=np.int64)

@@ -67,7 +67,7 @@ def evaluate_settings(eval_args: EvalArgs) -> list[dict[str, float]]:
     else:
         d1s, d2s = (None,), (None,)
     env_name = run_args.env
-    k = run_args.schednet_k if run_args.schednet_k is not None else max(1, learner.n_agents // 2)
+    k = run_args.schednet_k if run_args.schednet_k is not None else vbc.default_schednet_k(learner.n_agents)
     results = []
     for d1 in d1s:
         for d2 in d2s:
