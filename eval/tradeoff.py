@@ -57,7 +57,8 @@ def pareto_front(win_rate: np.ndarray, beta: np.ndarray) -> np.ndarray:
     return ~(no_worse & better).any(axis=1)
 
 
-def sweep(args: TradeoffArgs) -> list[dict]:
+def sweep(args: TradeoffArgs) -> tuple[list[dict], vbc.Args]:
+    """One row per setting (with its Pareto and own-threshold marks), and the run's settings."""
     _, run_args = vbc.load_learner(args.checkpoint)
     if run_args.comm != "vbc":
         raise ValueError(f"{args.checkpoint!r} is a --comm {run_args.comm} run; the trade-off needs a VBC model")
@@ -74,7 +75,7 @@ def sweep(args: TradeoffArgs) -> list[dict]:
     own = (run_args.delta1, run_args.delta2)
     return [{"delta1": r["delta1"], "delta2": r["delta2"], "win_rate": r["win_rate"], "return": r["return"],
              "beta": r["beta"], "pareto": bool(p), "own": (r["delta1"], r["delta2"]) == own}
-            for r, p in zip(rows, front, strict=True)]
+            for r, p in zip(rows, front, strict=True)], run_args
 
 
 def plot(rows: list[dict], title: str, out: str) -> None:
@@ -103,8 +104,7 @@ def plot(rows: list[dict], title: str, out: str) -> None:
 def main() -> None:
     args = tyro.cli(TradeoffArgs)
     try:
-        rows = sweep(args)
-        _, run_args = vbc.load_learner(args.checkpoint)
+        rows, run_args = sweep(args)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
     plot(rows, f"{label(run_args.exp_name)} on {run_args.env}, seed {run_args.seed}: {args.episodes} battles each",

@@ -213,7 +213,9 @@ def test_pareto_front_marks_the_undominated_settings():
 
 
 def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, tmp_path):
-    rows = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1,), delta2=(1e-3,), episodes=4))
+    rows, run_args = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1,), delta2=(1e-3,),
+                                                          episodes=4))
+    assert run_args.exp_name == "vbc_vdn"
     assert len(rows) == 4
     full = next(r for r in rows if r["delta1"] == math.inf)
     silent = next(r for r in rows if r["delta1"] == -math.inf)
