@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+import envs
+
 # The methods of the paper in the order its figures list them, with their vbc.py flags.
 METHODS: dict[str, list[str]] = {
     "vbc_vdn": ["--comm", "vbc", "--mixer", "vdn"],
@@ -82,8 +84,6 @@ def read_run(path: str) -> Run | None:
         metrics = read_metrics(metrics_path)
     except (OSError, ValueError):
         return None
-    import envs  # here, so that reading CSVs does not need the simulator's import unless asked
-
     try:
         env = envs.canonical_name(args["env"])
     except ValueError:
