@@ -561,6 +561,12 @@ def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int,
 
 
 COUNTER_KEYS = ("episode_length", "episode_comm_bytes", "episode_requests")
+EVALUATION_KEYS = ("win_rate", "return", "beta", "episode_length")  # what evaluate() reports for every env
+
+
+def env_metrics(result: dict[str, float]) -> dict[str, float]:
+    """The env's own metrics in an evaluate() result (navigation's distance, ...), without the common ones."""
+    return {k: v for k, v in result.items() if k not in EVALUATION_KEYS}
 
 
 # ----------------------------------------------------------------------------- runs: folders, checkpoints
@@ -788,14 +794,14 @@ def train(args: Args) -> str:
                "return": result["return"], "beta": result["beta"], "td_loss": progress["td_loss"],
                "var_loss": progress["var_loss"], "epsilon": epsilon_at(args, progress["env_steps"]),
                "wall_time": wall, "steps_per_second": sps}
-        env_metrics = {k: v for k, v in result.items() if k not in ("win_rate", "return", "beta", "episode_length")}
-        write_metrics_row(metrics_path, {**row, **env_metrics})
-        for k, v in {**row, **env_metrics}.items():
+        own = env_metrics(result)
+        write_metrics_row(metrics_path, {**row, **own})
+        for k, v in {**row, **own}.items():
             writer.add_scalar(f"charts/{k}", v, progress["env_steps"])
         bar.write(f"step {progress['env_steps']:>9,}  episodes {progress['episodes']:>6,}  "
                   f"win {result['win_rate']:6.1%}  return {result['return']:5.2f}  beta {result['beta']:.3f}  "
                   f"td {progress['td_loss']:.4f}  eps {row['epsilon']:.3f}  {sps:,.0f} steps/s"
-                  + "".join(f"  {k} {v:.3f}" for k, v in env_metrics.items()))
+                  + "".join(f"  {k} {v:.3f}" for k, v in own.items()))
         progress["last_eval"] = progress["env_steps"]
         progress["wall_time"] = wall
         if args.save_model:

@@ -88,8 +88,7 @@ def main() -> None:
         raise SystemExit(f"error: {error}") from None
     for r in results:
         thresholds = "" if r["delta1"] is None else f"delta1 {r['delta1']:<8g} delta2 {r['delta2']:<8g} "
-        own = {k: v for k, v in r.items() if k not in ("delta1", "delta2", "win_rate", "return", "beta",
-                                                        "episode_length")}
+        own = {k: v for k, v in vbc.env_metrics(r).items() if k not in ("delta1", "delta2")}
         print(f"{thresholds}win rate {r['win_rate']:6.1%}  return {r['return']:6.2f}  beta {r['beta']:.4f}  "
               f"length {r['episode_length']:.1f}" + "".join(f"  {k} {v:.3f}" for k, v in own.items()))
 

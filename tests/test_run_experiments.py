@@ -6,6 +6,7 @@ import sys
 
 import pytest
 
+import vbc
 from eval import run_experiments
 from eval.runs import METHODS, find_runs
 
@@ -127,3 +128,10 @@ def test_the_dry_run_starts_nothing(fake, capsys):
     run_experiments.run_grid(runner(dry_run=True))
     assert calls() == [] and not os.path.exists(os.path.join(runner().run_dir, "logs"))
     assert "new    3m__vdn__2" in capsys.readouterr().out
+
+
+def test_each_method_s_flags_name_their_runs_after_it():
+    # vbc.py names a run after its --comm/--mixer pair, and find_runs knows a run by that name.
+    for method, flags in METHODS.items():
+        comm, mixer = flags[flags.index("--comm") + 1], flags[flags.index("--mixer") + 1]
+        assert vbc.method_name(comm, mixer) == method
