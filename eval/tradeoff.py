@@ -6,8 +6,13 @@ beta over a grid of thresholds (delta1, delta2), with the Pareto front marked.
 Every setting plays the same ``--episodes`` test battles (same seed), so the points compare.
 The grid always includes the two ends: full communication (delta1 = inf, delta2 = -inf) and
 none (delta1 = -inf: nobody asks). A point is on the Pareto front when no other point has a
-beta at most as high and a win rate at least as high, one of the two strictly. Writes
-``<out>.png``, ``<out>.svg`` and ``<out>.csv`` (delta1, delta2, win_rate, return, beta, pareto).
+beta at most as high and a win rate at least as high, one of the two strictly.
+
+The recommended thresholds (how vbc.py's DEFAULTS are tuned) are the finite setting with the
+lowest beta among those whose win rate is within ``--tolerance`` of the best finite setting's
+(default: one binomial standard error of that best win rate over ``--episodes`` battles, the
+noise of the measurement itself). Writes ``<out>.png``, ``<out>.svg`` and ``<out>.csv``
+(delta1, delta2, win_rate, return, beta, pareto, own, recommended).
 """
 
 from __future__ import annotations
@@ -47,6 +52,8 @@ class TradeoffArgs:
     """test battles per setting"""
     seed: int = 12345
     """seed of the test battles"""
+    tolerance: float | None = None
+    """win-rate shortfall from the best setting still accepted for less talk (default: one standard error)"""
 
 
 def pareto_front(win_rate: np.ndarray, beta: np.ndarray) -> np.ndarray:
@@ -57,6 +64,18 @@ def pareto_front(win_rate: np.ndarray, beta: np.ndarray) -> np.ndarray:
     return ~(no_worse & better).any(axis=1)
 
 
+def recommend(rows: list[dict], episodes: int, tolerance: float | None = None) -> int:
+    """Index of the cheapest finite-threshold setting that wins within ``tolerance`` of the best one."""
+    finite = [i for i, r in enumerate(rows) if math.isfinite(r["delta1"]) and math.isfinite(r["delta2"])]
+    if not finite:
+        raise ValueError("no setting with finite thresholds to recommend")
+    best = max(rows[i]["win_rate"] for i in finite)
+    if tolerance is None:
+        tolerance = math.sqrt(best * (1.0 - best) / episodes)
+    good = [i for i in finite if rows[i]["win_rate"] >= best - tolerance - 1e-12]
+    return min(good, key=lambda i: (rows[i]["beta"], -rows[i]["win_rate"]))
+
+
 def sweep(args: TradeoffArgs) -> tuple[list[dict], vbc.Args]:
     """One row per setting (with its Pareto and own-threshold marks), and the run's settings."""
     _, run_args = vbc.load_learner(args.checkpoint)
@@ -64,6 +83,8 @@ def sweep(args: TradeoffArgs) -> tuple[list[dict], vbc.Args]:
         raise ValueError(f"{args.checkpoint!r} is a --comm {run_args.comm} run; the trade-off needs a VBC model")
     if not args.delta1 or not args.delta2:
         raise ValueError("give at least one --delta1 and one --delta2")
+    if args.tolerance is not None and not args.tolerance >= 0:
+        raise ValueError(f"--tolerance must be >= 0, got {args.tolerance}")
     rows = []
     grids = [(args.delta1, args.delta2), ((math.inf,), (-math.inf,)), ((-math.inf,), (math.inf,))]
     if run_args.delta1 is not None:
@@ -73,9 +94,13 @@ def sweep(args: TradeoffArgs) -> tuple[list[dict], vbc.Args]:
                                            episodes=args.episodes, seed=args.seed))
     front = pareto_front(np.array([r["win_rate"] for r in rows]), np.array([r["beta"] for r in rows]))
     own = (run_args.delta1, run_args.delta2)
-    return [{"delta1": r["delta1"], "delta2": r["delta2"], "win_rate": r["win_rate"], "return": r["return"],
+    rows = [{"delta1": r["delta1"], "delta2": r["delta2"], "win_rate": r["win_rate"], "return": r["return"],
              "beta": r["beta"], "pareto": bool(p), "own": (r["delta1"], r["delta2"]) == own}
-            for r, p in zip(rows, front, strict=True)], run_args
+            for r, p in zip(rows, front, strict=True)]
+    chosen = recommend(rows, args.episodes, args.tolerance)
+    for i, r in enumerate(rows):
+        r["recommended"] = i == chosen
+    return rows, run_args
 
 
 def plot(rows: list[dict], title: str, out: str) -> None:
@@ -87,6 +112,9 @@ def plot(rows: list[dict], title: str, out: str) -> None:
     ax.step([r["beta"] for r in front], [r["win_rate"] for r in front], where="post", color="C3",
             label="Pareto front")
     ax.scatter([r["beta"] for r in front], [r["win_rate"] for r in front], s=28, color="C3", zorder=3)
+    chosen = [r for r in rows if r.get("recommended")]
+    ax.scatter([r["beta"] for r in chosen], [r["win_rate"] for r in chosen], s=90, facecolors="none",
+               edgecolors="k", zorder=4, label="recommended")
     for r in rows:
         if r["own"] or math.isinf(r["delta1"]):
             name = "own thresholds" if r["own"] else ("full" if r["delta1"] > 0 else "none")
@@ -112,7 +140,10 @@ def main() -> None:
     write_rows(rows, args.out + ".csv")
     for r in rows:
         print(f"delta1 {r['delta1']:<8g} delta2 {r['delta2']:<8g} win {r['win_rate']:6.1%}  beta {r['beta']:.4f}"
-              + ("  pareto" if r["pareto"] else ""))
+              + ("  pareto" if r["pareto"] else "") + ("  own" if r["own"] else ""))
+    chosen = next(r for r in rows if r["recommended"])
+    print(f"recommended: --delta1 {chosen['delta1']:g} --delta2 {chosen['delta2']:g} "
+          f"(win {chosen['win_rate']:.1%} at beta {chosen['beta']:.4f})")
     print(f"wrote {args.out}.png, {args.out}.svg and {args.out}.csv")
 
 

@@ -212,6 +212,21 @@ def test_pareto_front_marks_the_undominated_settings():
     assert list(tradeoff.pareto_front(win, beta)) == [True, False, True, True, False]
 
 
+def test_recommended_thresholds_are_the_cheapest_within_tolerance_of_the_best():
+    inf = math.inf
+    rows = [{"delta1": inf, "delta2": -inf, "win_rate": 1.0, "beta": 0.9},  # full: not a threshold setting
+            {"delta1": 0.1, "delta2": 1e-3, "win_rate": 0.90, "beta": 0.30},  # the best finite setting
+            {"delta1": 0.1, "delta2": 1e-2, "win_rate": 0.88, "beta": 0.10},
+            {"delta1": 0.03, "delta2": 1e-2, "win_rate": 0.80, "beta": 0.05},
+            {"delta1": -inf, "delta2": inf, "win_rate": 0.85, "beta": 0.0}]  # none: not either
+    # One standard error of 0.9 over 100 battles is 0.03: 0.88 is within it, 0.80 is not.
+    assert tradeoff.recommend(rows, episodes=100) == 2
+    assert tradeoff.recommend(rows, episodes=100, tolerance=0.1) == 3
+    assert tradeoff.recommend(rows, episodes=100, tolerance=0.0) == 1
+    with pytest.raises(ValueError, match="finite thresholds"):
+        tradeoff.recommend([rows[0], rows[4]], episodes=100)
+
+
 def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, tmp_path):
     rows, run_args = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1,), delta2=(1e-3,),
                                                           episodes=4))
@@ -223,9 +238,13 @@ def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, t
     assert silent["beta"] == 0.0 and full["beta"] == max(r["beta"] for r in rows) > 0.0
     assert sum(r["own"] for r in rows) == 1
     assert any(r["pareto"] for r in rows)
+    chosen = [r for r in rows if r["recommended"]]
+    assert len(chosen) == 1 and math.isfinite(chosen[0]["delta1"]) and math.isfinite(chosen[0]["delta2"])
     tradeoff.plot(rows, "test", str(tmp_path / "t"))
     with pytest.raises(ValueError, match="the trade-off needs a VBC model"):
         tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["full"]))
+    with pytest.raises(ValueError, match="--tolerance must be >= 0"):
+        tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], tolerance=-0.1))
 
 
 def test_rows_with_other_keys_share_one_csv(tmp_path):
