@@ -87,8 +87,8 @@ def sweep(args: TradeoffArgs) -> tuple[list[dict], vbc.Args]:
         raise ValueError(f"--tolerance must be >= 0, got {args.tolerance}")
     rows = []
     grids = [(args.delta1, args.delta2), ((math.inf,), (-math.inf,)), ((-math.inf,), (math.inf,))]
-    if run_args.delta1 is not None:
-        grids.append(((run_args.delta1,), (run_args.delta2,)))  # the run's own thresholds
+    if run_args.delta1 is not None and not (run_args.delta1 in args.delta1 and run_args.delta2 in args.delta2):
+        grids.append(((run_args.delta1,), (run_args.delta2,)))  # the run's own thresholds, if not in the grid
     for d1s, d2s in grids:
         rows += evaluate_settings(EvalArgs(checkpoint=args.checkpoint, delta1=tuple(d1s), delta2=tuple(d2s),
                                            episodes=args.episodes, seed=args.seed))

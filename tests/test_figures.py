@@ -241,6 +241,10 @@ def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, t
     chosen = [r for r in rows if r["recommended"]]
     assert len(chosen) == 1 and math.isfinite(chosen[0]["delta1"]) and math.isfinite(chosen[0]["delta2"])
     tradeoff.plot(rows, "test", str(tmp_path / "t"))
+    # Own thresholds already in the grid are played once, not twice.
+    rows, _ = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1, run_args.delta1),
+                                                   delta2=(run_args.delta2,), episodes=4))
+    assert len(rows) == 4 and sum(r["own"] for r in rows) == 1
     with pytest.raises(ValueError, match="the trade-off needs a VBC model"):
         tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["full"]))
     with pytest.raises(ValueError, match="--tolerance must be >= 0"):
