@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# How vbc.py's DEFAULTS thresholds are tuned for one scenario: train VBC+VDN and VBC+QMIX (seed 1)
+# to the budget (runs already there are reused, cut ones resumed), then play each model over a
+# (delta1, delta2) grid, 128 test battles per setting, and print eval/tradeoff.py's recommended
+# setting: the lowest beta within one standard error of the best win rate.
+#   bash results/tune_thresholds.sh ENV [TOTAL_TIMESTEPS]        (default 2M steps)
+# RUN_DIR (default results/runs) and OUT_DIR (default results/tuning) say where runs and sweeps go.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+env=${1:?usage: bash results/tune_thresholds.sh ENV [TOTAL_TIMESTEPS]}
+steps=${2:-2000000}
+run_dir=${RUN_DIR:-results/runs}
+out_dir=${OUT_DIR:-results/tuning}
+mkdir -p "$out_dir"
+python eval/run_experiments.py --envs "$env" --methods vbc_vdn vbc_qmix --seeds 1 --total-timesteps "$steps" \
+  --run-dir "$run_dir"
+for method in vbc_vdn vbc_qmix; do
+  run=$(ls -d "$run_dir/${env}__${method}__1__"* | tail -1)
+  python eval/tradeoff.py --checkpoint "$run/model.pt" --episodes 128 --out "$out_dir/${env}_${method}" \
+    --delta1 0.01 0.03 0.06 0.1 0.3 1 --delta2 1e-5 3e-5 1e-4 3e-4 1e-3 3e-3 1e-2
+done
