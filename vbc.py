@@ -132,7 +132,9 @@ class Args:
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # Tuned here (seed 1, 4M steps, 128 test episodes). VBC+VDN: delta2 3e-4 wins 97.7% at
     # beta 0.050 (full communication 95.3% at 0.967; none 89.8%). VBC+QMIX: delta2 1e-4 wins
-    # 98.4% at beta 0.086 (full 98.4% at 0.932; none 95.3%).
+    # 98.4% at beta 0.086 (full 98.4% at 0.932; none 95.3%). On the 2M-step models of
+    # results/tuning/3s_vs_4z_*.csv the same pairs give 67% at 0.083 (VBC+VDN) and 81% at 0.355
+    # (VBC+QMIX, where delta1 0.01 gives 85% at 0.080): the best thresholds move with training.
     "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
     "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),  # authors'
     "6z_vs_24zerg": (5.0, 0.04, 0.023, 0.04, 0.019),  # authors'
