@@ -143,7 +143,10 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # lambda: authors'; VBC+QMIX: 3s_vs_4z's.
     "2s3z": (4.0, 0.06, 1e-4, 0.07, 1e-4),
     "3s5z": (5.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
-    "MMM": (5.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
+    # Preliminary, tuned here on 920k-step seed-1 models (results/tuning/MMM_*.csv, 128 battles):
+    # VBC+VDN delta1 0.01 / delta2 1e-4 wins 97.7% at beta 0.039 (full 93.0% at 0.60; none and
+    # the old delta2 0.002 50.8%); VBC+QMIX 0.01 / 1e-3 100% at 0.0009 (full 97.7%; none 99.2%).
+    "MMM": (5.0, 0.01, 1e-4, 0.01, 1e-3),  # lambda: authors'
     # Tuned here: Q values lie in [0, 1]; the scout's message varies by ~0.02, the guessers' by ~0.0005.
     "signal": (0.5, 0.5, 0.01, 0.5, 0.01),
 }
