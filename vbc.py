@@ -596,6 +596,20 @@ def write_metrics_row(path: str, row: dict[str, float]) -> None:
         writer.writerow([row.get(k, float("nan")) for k in fields])
 
 
+def drop_metrics_after(path: str, env_steps: int) -> None:
+    """Keep metrics.csv's rows up to ``env_steps``: a run killed between writing an evaluation's
+    row and saving its checkpoint resumes from the earlier checkpoint and would repeat the row."""
+    if not os.path.exists(path):
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    kept = rows[:1] + [r for r in rows[1:] if r and float(r[0]) <= env_steps]
+    if len(kept) < len(rows):
+        with open(path + ".tmp", "w", newline="") as f:
+            csv.writer(f).writerows(kept)
+        os.replace(path + ".tmp", path)
+
+
 def save_atomically(payload: dict, path: str) -> None:
     """torch.save to a temporary file, then rename: a run killed mid-write leaves the old file whole."""
     tmp = path + ".tmp"
@@ -767,6 +781,8 @@ def train(args: Args) -> str:
     checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
     model_path = os.path.join(run_dir, "model.pt")
     metrics_path = os.path.join(run_dir, "metrics.csv")
+    if resumed is not None:
+        drop_metrics_after(metrics_path, progress["env_steps"])
 
     from torch.utils.tensorboard import SummaryWriter  # imported here: slow to import, only for runs
 

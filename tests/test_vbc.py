@@ -302,6 +302,18 @@ def test_resume_goes_on_from_the_checkpoint(tmp_path):
     assert payload["progress"]["env_steps"] == 400 and len(payload["buffer"]["episodes"]) > 0
 
 
+def test_resume_drops_the_row_of_an_evaluation_whose_checkpoint_was_not_saved(tmp_path):
+    run_dir = short_run(tmp_path, total_timesteps=200)
+    metrics = os.path.join(run_dir, "metrics.csv")
+    with open(metrics) as f:
+        last = f.read().splitlines()[-1]
+    with open(metrics, "a") as f:  # killed after writing step 400's row, before its checkpoint
+        f.write("400" + last[last.index(","):] + "\n")
+    vbc.train(args(resume=os.path.join(run_dir, "checkpoint.pt"), total_timesteps=400))
+    rows = list(csv.DictReader(open(metrics)))
+    assert [int(r["env_steps"]) for r in rows] == [0, 200, 400]
+
+
 def test_bad_checkpoints_are_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         vbc.load_checkpoint(str(tmp_path / "nope.pt"))
