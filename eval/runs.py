@@ -112,6 +112,19 @@ def find_runs(roots: list[str] | tuple[str, ...] | str) -> list[Run]:
     return sorted(best.values(), key=lambda r: (r.env, order.get(r.method, len(order)), r.method, r.seed))
 
 
+def run_path(roots: list[str] | tuple[str, ...] | str, env: str, method: str, seed: int) -> str:
+    """The folder of run (env, method, seed) under ``roots``, the one ``find_runs`` keeps (the
+    most advanced restart); ValueError naming what was found when there is none."""
+    canonical = envs.canonical_name(env)
+    runs = find_runs(roots)
+    for run in runs:
+        if run.key == (canonical, method, seed):
+            return run.path
+    found = sorted({f"{r.method} seed {r.seed}" for r in runs if r.env == canonical}) or ["none"]
+    raise ValueError(f"no run of {method} seed {seed} on {canonical} in {roots}; runs there on {canonical}: "
+                     f"{', '.join(found)}")
+
+
 def label(method: str) -> str:
     return LABELS.get(method, method)
 
@@ -201,3 +214,23 @@ def save_figure(fig, out: str) -> None:
     for ext in ("png", "svg"):
         fig.savefig(f"{out}.{ext}", dpi=120)
     plt.close(fig)
+
+
+def main() -> None:
+    """Print one run's folder, for shell scripts: ``python eval/runs.py --runs DIR ENV METHOD SEED``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description="print the folder of one run (the most advanced restart)")
+    parser.add_argument("--runs", action="append", help="a folder holding run folders (repeatable; default runs)")
+    parser.add_argument("env")
+    parser.add_argument("method", help=f"one of {', '.join(METHODS)} (or another --exp-name)")
+    parser.add_argument("seed", type=int)
+    args = parser.parse_args()
+    try:
+        print(run_path(args.runs or ["runs"], args.env, args.method, args.seed))
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
+
+
+if __name__ == "__main__":
+    main()

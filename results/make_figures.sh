@@ -13,8 +13,8 @@ python eval/beta_table.py $runs --envs $combat --out results/beta_table
 python eval/mpe_table.py $runs --out results/mpe_table
 # Figures of single trained models: seed 1 of VBC+VDN and VBC+QMIX on each combat scenario.
 for env in $combat; do
-  vdn=$(ls -d results/runs/${env}__vbc_vdn__1__* | tail -1)/model.pt
-  qmix=$(ls -d results/runs/${env}__vbc_qmix__1__* | tail -1)/model.pt
+  vdn=$(python eval/runs.py --runs results/runs "$env" vbc_vdn 1)/model.pt
+  qmix=$(python eval/runs.py --runs results/runs "$env" vbc_qmix 1)/model.pt
   python eval/plot_beta_episode.py --models "$vdn" "$qmix" --out results/beta_episode_$env
   python eval/render_battles.py --model "$vdn" --out results/battle_$env
   python eval/tradeoff.py --checkpoint "$vdn" --out results/tradeoff_$env

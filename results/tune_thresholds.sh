@@ -15,7 +15,7 @@ mkdir -p "$out_dir"
 python eval/run_experiments.py --envs "$env" --methods vbc_vdn vbc_qmix --seeds 1 --total-timesteps "$steps" \
   --run-dir "$run_dir"
 for method in vbc_vdn vbc_qmix; do
-  run=$(ls -d "$run_dir/${env}__${method}__1__"* | tail -1)
+  run=$(python eval/runs.py --runs "$run_dir" "$env" "$method" 1)
   python eval/tradeoff.py --checkpoint "$run/model.pt" --episodes 128 --out "$out_dir/${env}_${method}" \
     --delta1 0.01 0.03 0.06 0.1 0.3 1 --delta2 1e-5 3e-5 1e-4 3e-4 1e-3 3e-3 1e-2
 done

@@ -12,7 +12,7 @@ from PIL import Image
 import vbc
 from envs.combat.render import COMM
 from eval import beta_table, mpe_table, plot_beta_episode, plot_curves, render_battles, tradeoff
-from eval.runs import aligned, find_runs, mean_ci, read_metrics, write_rows
+from eval.runs import aligned, find_runs, mean_ci, read_metrics, run_path, write_rows
 
 T_975_2 = 4.302652729911275  # Student t, 97.5% quantile, 2 degrees of freedom (3 seeds)
 
@@ -52,6 +52,14 @@ def test_find_runs_keeps_the_most_advanced_restart_and_skips_other_folders(tmp_p
     os.makedirs(tmp_path / "logs")  # not a run folder
     runs = find_runs(str(tmp_path))
     assert [(r.method, r.env_steps) for r in runs] == [("vbc_vdn", 0), ("vdn", 200)]  # the paper's method order
+
+
+def test_run_path_names_the_restart_find_runs_keeps_and_what_exists_when_none_matches(tmp_path):
+    make_run(tmp_path, "3m", "vdn", 1, [0, 100, 200], {"win_rate": [0.0, 0.5, 0.75]}, stamp=1)
+    make_run(tmp_path, "3m", "vdn", 1, [0], {"win_rate": [0.0]}, stamp=2)  # newer folder, fewer steps
+    assert run_path(str(tmp_path), "3m", "vdn", 1) == os.path.join(str(tmp_path), "3m__vdn__1__1")
+    with pytest.raises(ValueError, match="no run of qmix seed 1 on 3m.*vdn seed 1"):
+        run_path(str(tmp_path), "3m", "qmix", 1)
 
 
 def test_a_row_cut_short_by_a_killed_run_is_skipped(tmp_path):
