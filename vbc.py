@@ -793,7 +793,8 @@ def train(args: Args) -> str:
             raise ValueError("--track needs Weights & Biases: pip install wandb") from None
         wandb.init(project=args.wandb_project, config=dataclasses.asdict(args), name=os.path.basename(run_dir),
                    id=os.path.basename(run_dir).replace("__", "-"), sync_tensorboard=True, resume="allow")
-    writer = SummaryWriter(run_dir)
+    # On resume, TensorBoard hides what the killed run logged after its checkpoint (kept in metrics.csv too).
+    writer = SummaryWriter(run_dir, purge_step=progress["env_steps"] + 1 if resumed is not None else None)
 
     # Acting state of the E training envs; a resumed run starts fresh episodes.
     obs, state, avail = env.reset(seed=args.seed + progress["episodes"])

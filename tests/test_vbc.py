@@ -309,9 +309,18 @@ def test_resume_drops_the_row_of_an_evaluation_whose_checkpoint_was_not_saved(tm
         last = f.read().splitlines()[-1]
     with open(metrics, "a") as f:  # killed after writing step 400's row, before its checkpoint
         f.write("400" + last[last.index(","):] + "\n")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(run_dir) as killed:  # ... and its TensorBoard scalar
+        killed.add_scalar("charts/win_rate", -1.0, 400)
     vbc.train(args(resume=os.path.join(run_dir, "checkpoint.pt"), total_timesteps=400))
     rows = list(csv.DictReader(open(metrics)))
     assert [int(r["env_steps"]) for r in rows] == [0, 200, 400]
+    events = EventAccumulator(run_dir)
+    events.Reload()
+    logged = [(e.step, e.value) for e in events.Scalars("charts/win_rate")]
+    assert logged == [(int(r["env_steps"]), pytest.approx(float(r["win_rate"]))) for r in rows]
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path):
