@@ -334,6 +334,20 @@ class EpisodeBuffer:
             self.episodes[self.next_slot] = episode
         self.next_slot = (self.next_slot + 1) % self.capacity
 
+    def state_dict(self) -> dict:
+        """The episodes for a checkpoint, as tensors sharing the arrays' memory: torch.save writes
+        tensors straight to the file, but pickles numpy arrays through copies several times their
+        size (a 2.4 GB MMM buffer needed ~11 GB more to save and was killed for memory)."""
+        episodes = [{k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in ep.items()}
+                    for ep in self.episodes]
+        return {"episodes": episodes, "next_slot": self.next_slot}
+
+    def load_state_dict(self, saved: dict) -> None:
+        """Episodes from ``state_dict`` (or from older checkpoints, which hold numpy arrays)."""
+        self.episodes = [{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in ep.items()}
+                         for ep in saved["episodes"]]
+        self.next_slot = saved["next_slot"]
+
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """A padded batch: arrays [B, T_max(+1), ...] and ``mask`` [B, T_max] of real steps."""
         chosen = [self.episodes[i] for i in rng.choice(len(self.episodes), batch_size, replace=False)]
@@ -625,7 +639,7 @@ def save_checkpoint(path: str, learner: Learner, buffer: EpisodeBuffer, progress
         "agent": learner.agent.state_dict(), "mixer": learner.mixer.state_dict(),
         "target_agent": learner.target_agent.state_dict(), "target_mixer": learner.target_mixer.state_dict(),
         "optimizer": learner.optimizer.state_dict(), "progress": progress,
-        "buffer": {"episodes": buffer.episodes, "next_slot": buffer.next_slot},
+        "buffer": buffer.state_dict(),
         "rng": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state(), "python": random.getstate()},
     }
     save_atomically(payload, path)
@@ -768,7 +782,7 @@ def train(args: Args) -> str:
         learner.target_agent.load_state_dict(resumed["target_agent"])
         learner.target_mixer.load_state_dict(resumed["target_mixer"])
         learner.optimizer.load_state_dict(resumed["optimizer"])
-        buffer.episodes, buffer.next_slot = resumed["buffer"]["episodes"], resumed["buffer"]["next_slot"]
+        buffer.load_state_dict(resumed["buffer"])
         progress = resumed["progress"]
         rng.bit_generator.state = resumed["rng"]["numpy"]
         torch.set_rng_state(resumed["rng"]["torch"])

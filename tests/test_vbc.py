@@ -137,6 +137,24 @@ def test_buffer_keeps_only_real_steps_and_the_most_recent_episodes():
     assert sum(ep["obs"].shape[0] for ep in buffer.episodes) == 4 + 5 + 6  # T + 1 frames each, no padding
 
 
+def test_buffer_survives_a_checkpoint_as_it_was_and_reads_older_numpy_checkpoints(tmp_path):
+    buffer = vbc.EpisodeBuffer(capacity=2)
+    for k, length in enumerate([2, 5, 3]):
+        buffer.add(episode(length, terminated=k == 1, value=k))
+    torch.save({"buffer": buffer.state_dict()}, tmp_path / "c.pt")
+    older = tmp_path / "older.pt"  # checkpoints before state_dict pickled the arrays themselves
+    torch.save({"buffer": {"episodes": buffer.episodes, "next_slot": buffer.next_slot}}, older)
+    for path in (tmp_path / "c.pt", older):
+        restored = vbc.EpisodeBuffer(capacity=2)
+        restored.load_state_dict(torch.load(path, weights_only=False)["buffer"])
+        assert restored.next_slot == buffer.next_slot == 1
+        for got, want in zip(restored.episodes, buffer.episodes, strict=True):
+            assert got.keys() == want.keys() and got["terminated"] == want["terminated"]
+            for key in ("obs", "state", "avail", "actions", "reward"):
+                assert isinstance(got[key], np.ndarray) and got[key].dtype == want[key].dtype
+                np.testing.assert_array_equal(got[key], want[key])
+
+
 def test_padding_masks_and_end_flags():
     batch = vbc.pad_episodes([episode(2, terminated=True), episode(4, terminated=False)])
     assert batch["obs"].shape == (2, 5, 2, 3) and batch["actions"].shape == (2, 4, 2)
