@@ -173,7 +173,8 @@ def run_grid(args: RunnerArgs) -> dict[str, list[str]]:
                     bar.write(f"{name} failed (exit {process.returncode}); see {log.name}")
             bar.set_postfix(running=len(running), done=len(outcome["finished"]) + len(outcome["skipped"]),
                             failed=len(outcome["failed"]), refresh=False)
-            bar.update(steps_reached(args, jobs) - bar.n)
+            # Never backwards: a resumed run first drops the evaluations its checkpoint did not keep.
+            bar.update(max(0, steps_reached(args, jobs) - bar.n))
     except KeyboardInterrupt:
         for process, _ in running.values():
             process.terminate()
