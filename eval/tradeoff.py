@@ -144,6 +144,9 @@ def main() -> None:
     chosen = next(r for r in rows if r["recommended"])
     print(f"recommended: --delta1 {chosen['delta1']:g} --delta2 {chosen['delta2']:g} "
           f"(win {chosen['win_rate']:.1%} at beta {chosen['beta']:.4f})")
+    if chosen["win_rate"] == 0.0:
+        print("warning: no threshold setting won a battle, so this is only the quietest setting, not a tuned one; "
+              "train the model longer")
     print(f"wrote {args.out}.png, {args.out}.svg and {args.out}.csv")
 
 
