@@ -125,23 +125,24 @@ class Args:
 
 # Per-scenario defaults: (lambda, VBC+VDN delta1, delta2, VBC+QMIX delta1, delta2).
 # Thresholds depend on the scale of the Q values and of the messages, so they are tuned per
-# simulator: train, then sweep them on the saved model with eval/evaluate.py and keep the pair
-# with the lowest beta at the best win rate. Where a row says "authors'", the values are the
-# ones the authors published for StarCraft II (poster and configs; 3s_vs_4z's where they
-# published none) and have not been re-tuned here yet; override them with --delta1/--delta2.
+# simulator and per stage of training: `bash results/tune_thresholds.sh ENV STEPS` trains VBC+VDN
+# and VBC+QMIX (seed 1) for STEPS, plays each model over 42 (delta1, delta2) settings, 128 test
+# battles each, and keeps the quietest setting within one standard error of the best win rate
+# (eval/tradeoff.py; the sweeps are in results/tuning/). Each row says the budget it was tuned at
+# and what its pairs, full communication and none win there. lambda is the authors' value on every
+# SMAC map (not tuned). "authors'" thresholds are the values the authors published for StarCraft II,
+# not re-tuned here. --lambda-var/--delta1/--delta2 override any of them.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
-    # Tuned here (seed 1, 4M steps, 128 test episodes). VBC+VDN: delta2 3e-4 wins 97.7% at
-    # beta 0.050 (full communication 95.3% at 0.967; none 89.8%). VBC+QMIX: delta2 1e-4 wins
-    # 98.4% at beta 0.086 (full 98.4% at 0.932; none 95.3%). On the 2M-step models of
-    # results/tuning/3s_vs_4z_*.csv the same pairs give 67% at 0.083 (VBC+VDN) and 81% at 0.355
-    # (VBC+QMIX, where delta1 0.01 gives 85% at 0.080): the best thresholds move with training.
+    # 4M steps (vbc.py's default budget; tuned by hand before tune_thresholds.sh existed). VBC+VDN
+    # wins 97.7% at beta 0.050 (full communication 95.3% at 0.97, none 89.8%); VBC+QMIX 98.4% at
+    # 0.086 (full 98.4% at 0.93, none 95.3%). On the 2M-step models (results/tuning/3s_vs_4z_*)
+    # the same pairs give 67% at 0.083 and 81% at 0.36: the best thresholds move with training.
     "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
     "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),  # authors'
     "6z_vs_24zerg": (5.0, 0.04, 0.023, 0.04, 0.019),  # authors'
-    # VBC+VDN preliminary (a 2M-step model that wins only ~25%): delta2 1e-4 wins 32.8% at beta
-    # 0.050 against full communication's 36.7% at 0.588; the SC2 value 0.002 never replies.
-    # lambda: authors'; VBC+QMIX: 3s_vs_4z's.
-    "2s3z": (4.0, 0.06, 1e-4, 0.07, 1e-4),
+    # 2M steps. VBC+VDN wins 71.9% at beta 0.043 (full communication 60.2% at 0.64, none 54.7%);
+    # VBC+QMIX 98.4% at 0.22 (full 99.2% at 0.81, none 94.5%).
+    "2s3z": (4.0, 0.01, 3e-5, 0.01, 1e-5),
     "3s5z": (5.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
     # Preliminary, tuned here on 920k-step seed-1 models (results/tuning/MMM_*.csv, 128 battles):
     # VBC+VDN delta1 0.01 / delta2 1e-4 wins 97.7% at beta 0.039 (full 93.0% at 0.60; none and
