@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 from dataclasses import dataclass, field
 
@@ -160,12 +161,14 @@ def aligned(runs: list[Run], metric: str) -> tuple[np.ndarray, np.ndarray]:
     return steps, values
 
 
-def final_value(run: Run, metric: str, last: int) -> float:
-    """A run's ``metric`` at the end of training: the mean of its last ``last`` evaluations."""
+def final_value(run: Run, metric: str, last: int, up_to: float = math.inf) -> float:
+    """A run's ``metric`` at the end of training: the mean of its last ``last`` evaluations at or
+    before env step ``up_to``."""
     values = run.metrics.get(metric)
     if values is None or not len(values):
         return float("nan")
-    return float(np.mean(values[-last:]))
+    values = values[run.metrics["env_steps"] <= up_to]
+    return float(np.mean(values[-last:])) if len(values) else float("nan")
 
 
 def group(runs: list[Run], env_order: tuple[str, ...] | list[str] = ()) -> dict[str, dict[str, list[Run]]]:
@@ -179,17 +182,18 @@ def group(runs: list[Run], env_order: tuple[str, ...] | list[str] = ()) -> dict[
 
 def summarize(runs: list[Run], metrics: tuple[str, ...], last: int, env_order: tuple[str, ...] = ()) -> list[dict]:
     """One row per (env, method): for each metric the end-of-training mean over seeds (each run
-    giving the mean of its last ``last`` evaluations) as ``metric`` and the 95% half-width as
-    ``metric_ci``; plus ``seeds`` and ``env_steps`` (the fewest steps any of the seeds reached)."""
+    giving the mean of its last ``last`` evaluations up to ``env_steps``) as ``metric`` and the 95%
+    half-width as ``metric_ci``; plus ``seeds`` and ``env_steps``, the fewest steps any of the
+    seeds reached: a seed trained further (say, for tuning) is compared at the others' budget."""
     if last < 1:
         raise ValueError(f"--last must be >= 1, got {last}")
     rows = []
     for env, by_method in group(runs, env_order).items():
         for method, method_runs in by_method.items():
-            row = {"env": env, "method": method, "seeds": len(method_runs),
-                   "env_steps": min(r.env_steps for r in method_runs)}
+            end = min(r.env_steps for r in method_runs)
+            row = {"env": env, "method": method, "seeds": len(method_runs), "env_steps": end}
             for metric in metrics:
-                mean, _, high = mean_ci(np.array([final_value(r, metric, last) for r in method_runs]))
+                mean, _, high = mean_ci(np.array([final_value(r, metric, last, end) for r in method_runs]))
                 row[metric], row[f"{metric}_ci"] = float(mean), float(high - mean)
             rows.append(row)
     return rows

@@ -151,6 +151,14 @@ def test_beta_table_has_our_end_of_training_values_beside_the_papers(grid):
     assert rows[0]["win_rate"] == pytest.approx(0.55)
 
 
+def test_a_seed_trained_further_is_summarized_at_the_other_seeds_budget(tmp_path):
+    make_run(tmp_path, "2s3z", "vdn", 1, [0, 100, 200, 300], {"win_rate": [0.0, 0.2, 0.4, 0.9]})
+    make_run(tmp_path, "2s3z", "vdn", 2, [0, 100, 200], {"win_rate": [0.0, 0.3, 0.6]})
+    (row,) = beta_table.table(beta_table.TableArgs(runs=(str(tmp_path),), last=2, envs=("2s3z",)))
+    # Both at steps 100-200: (0.2 + 0.4 + 0.3 + 0.6) / 4, not seed 1's 0.4 and 0.9 at step 300.
+    assert row["env_steps"] == 200 and row["win_rate"] == pytest.approx(0.375)
+
+
 def test_mpe_table_navigation_and_predator_scores(grid):
     rows = mpe_table.table(mpe_table.MpeTableArgs(runs=(str(grid),), last=1), reference_catches=3.0)
     nav = {r["method"]: r for r in rows if r["env"] == "navigation"}
