@@ -144,10 +144,10 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # VBC+QMIX 98.4% at 0.22 (full 99.2% at 0.81, none 94.5%).
     "2s3z": (4.0, 0.01, 3e-5, 0.01, 1e-5),
     "3s5z": (5.0, 0.06, 0.002, 0.07, 0.004),  # authors' lambda, 3s_vs_4z's thresholds
-    # Preliminary, tuned here on 920k-step seed-1 models (results/tuning/MMM_*.csv, 128 battles):
-    # VBC+VDN delta1 0.01 / delta2 1e-4 wins 97.7% at beta 0.039 (full 93.0% at 0.60; none and
-    # the old delta2 0.002 50.8%); VBC+QMIX 0.01 / 1e-3 100% at 0.0009 (full 97.7%; none 99.2%).
-    "MMM": (5.0, 0.01, 1e-4, 0.01, 1e-3),  # lambda: authors'
+    # 2M steps (the paper's MMM budget). VBC+VDN wins 85.9% at beta 0.15 (full communication
+    # 16.4% at 0.83, none 28.1%: only the filtered messages help); VBC+QMIX 100% at 0.008 (full
+    # 96.1% at 0.59, none 98.4%). The SC2 delta2 0.002 let almost no VBC+VDN agent reply.
+    "MMM": (5.0, 0.06, 1e-4, 0.06, 1e-4),
     # Tuned here: Q values lie in [0, 1]; the scout's message varies by ~0.02, the guessers' by ~0.0005.
     "signal": (0.5, 0.5, 0.01, 0.5, 0.01),
 }
