@@ -575,13 +575,15 @@ def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int,
         active &= ~done
         last = np.where(done[:, None], 0, actions)
         h = forget_finished(h, done, env.n_agents)
+    return_se = returns[:episodes].std(ddof=1) / np.sqrt(episodes) if episodes > 1 else 0.0
     return {"win_rate": float(won[:episodes].mean()), "return": float(returns[:episodes].mean()),
-            "beta": float(beta[:episodes].mean()), "episode_length": float(lengths[:episodes].mean()),
+            "return_se": float(return_se), "beta": float(beta[:episodes].mean()),
+            "episode_length": float(lengths[:episodes].mean()),
             **{k: float(v[:episodes].mean()) for k, v in extra.items()}}
 
 
 COUNTER_KEYS = ("episode_length", "episode_comm_bytes", "episode_requests")
-EVALUATION_KEYS = ("win_rate", "return", "beta", "episode_length")  # what evaluate() reports for every env
+EVALUATION_KEYS = ("win_rate", "return", "return_se", "beta", "episode_length")  # evaluate()'s keys for every env
 
 
 def env_metrics(result: dict[str, float]) -> dict[str, float]:

@@ -11,8 +11,10 @@ beta at most as high and a win rate at least as high, one of the two strictly.
 The recommended thresholds (how vbc.py's DEFAULTS are tuned) are the finite setting with the
 lowest beta among those whose win rate is within ``--tolerance`` of the best finite setting's
 (default: one binomial standard error of that best win rate over ``--episodes`` battles, the
-noise of the measurement itself). Writes ``<out>.png``, ``<out>.svg`` and ``<out>.csv``
-(delta1, delta2, win_rate, return, beta, pareto, own, recommended).
+noise of the measurement itself). Where no setting wins a battle (a model early in training),
+the mean return decides instead, within one standard error of the best. Writes ``<out>.png``,
+``<out>.svg`` and ``<out>.csv`` (delta1, delta2, win_rate, return, return_se, beta, pareto, own,
+recommended).
 """
 
 from __future__ import annotations
@@ -65,15 +67,21 @@ def pareto_front(win_rate: np.ndarray, beta: np.ndarray) -> np.ndarray:
 
 
 def recommend(rows: list[dict], episodes: int, tolerance: float | None = None) -> int:
-    """Index of the cheapest finite-threshold setting that wins within ``tolerance`` of the best one."""
+    """Index of the cheapest finite-threshold setting that wins within ``tolerance`` of the best one.
+    Where no setting wins a battle, the win rate says nothing: settings are then compared by mean
+    return, within one standard error (``return_se``) of the best setting's."""
     finite = [i for i, r in enumerate(rows) if math.isfinite(r["delta1"]) and math.isfinite(r["delta2"])]
     if not finite:
         raise ValueError("no setting with finite thresholds to recommend")
     best = max(rows[i]["win_rate"] for i in finite)
-    if tolerance is None:
-        tolerance = math.sqrt(best * (1.0 - best) / episodes)
-    good = [i for i in finite if rows[i]["win_rate"] >= best - tolerance - 1e-12]
-    return min(good, key=lambda i: (rows[i]["beta"], -rows[i]["win_rate"]))
+    if best > 0:
+        if tolerance is None:
+            tolerance = math.sqrt(best * (1.0 - best) / episodes)
+        good = [i for i in finite if rows[i]["win_rate"] >= best - tolerance - 1e-12]
+        return min(good, key=lambda i: (rows[i]["beta"], -rows[i]["win_rate"]))
+    top = max(finite, key=lambda i: rows[i]["return"])
+    good = [i for i in finite if rows[i]["return"] >= rows[top]["return"] - rows[top]["return_se"] - 1e-12]
+    return min(good, key=lambda i: (rows[i]["beta"], -rows[i]["return"]))
 
 
 def sweep(args: TradeoffArgs) -> tuple[list[dict], vbc.Args]:
@@ -95,7 +103,8 @@ def sweep(args: TradeoffArgs) -> tuple[list[dict], vbc.Args]:
     front = pareto_front(np.array([r["win_rate"] for r in rows]), np.array([r["beta"] for r in rows]))
     own = (run_args.delta1, run_args.delta2)
     rows = [{"delta1": r["delta1"], "delta2": r["delta2"], "win_rate": r["win_rate"], "return": r["return"],
-             "beta": r["beta"], "pareto": bool(p), "own": (r["delta1"], r["delta2"]) == own}
+             "return_se": r["return_se"], "beta": r["beta"], "pareto": bool(p),
+             "own": (r["delta1"], r["delta2"]) == own}
             for r, p in zip(rows, front, strict=True)]
     chosen = recommend(rows, args.episodes, args.tolerance)
     for i, r in enumerate(rows):
@@ -145,8 +154,8 @@ def main() -> None:
     print(f"recommended: --delta1 {chosen['delta1']:g} --delta2 {chosen['delta2']:g} "
           f"(win {chosen['win_rate']:.1%} at beta {chosen['beta']:.4f})")
     if chosen["win_rate"] == 0.0:
-        print("warning: no threshold setting won a battle, so this is only the quietest setting, not a tuned one; "
-              "train the model longer")
+        print("note: no threshold setting won a battle, so the settings were compared by mean return "
+              f"(this one {chosen['return']:.2f} +- {chosen['return_se']:.2f}); a model that wins says more")
     print(f"wrote {args.out}.png, {args.out}.svg and {args.out}.csv")
 
 

@@ -243,6 +243,16 @@ def test_recommended_thresholds_are_the_cheapest_within_tolerance_of_the_best():
         tradeoff.recommend([rows[0], rows[4]], episodes=100)
 
 
+def test_where_no_setting_wins_the_return_decides_within_its_standard_error():
+    inf = math.inf
+    rows = [{"delta1": inf, "delta2": -inf, "win_rate": 0.0, "return": 9.0, "return_se": 0.1, "beta": 0.9},
+            {"delta1": 0.1, "delta2": 1e-3, "win_rate": 0.0, "return": 6.0, "return_se": 0.5, "beta": 0.30},
+            {"delta1": 0.1, "delta2": 1e-2, "win_rate": 0.0, "return": 5.6, "return_se": 0.4, "beta": 0.10},
+            {"delta1": 0.03, "delta2": 1e-2, "win_rate": 0.0, "return": 5.0, "return_se": 0.4, "beta": 0.05}]
+    # The best finite return is 6.0 +- 0.5: 5.6 is within it, 5.0 is not (full communication is no candidate).
+    assert tradeoff.recommend(rows, episodes=100) == 2
+
+
 def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, tmp_path):
     rows, run_args = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1,), delta2=(1e-3,),
                                                           episodes=4))
