@@ -139,7 +139,10 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # the same pairs give 67% at 0.083 and 81% at 0.36: the best thresholds move with training.
     "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
     "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),  # authors'
-    "6z_vs_24zerg": (5.0, 0.04, 0.023, 0.04, 0.019),  # authors'
+    # 1M steps, where no setting wins a battle yet, so chosen by mean test return: VBC+VDN 9.8 at
+    # beta 0.25 (full communication 10.0 at 0.51, none 9.0); VBC+QMIX 10.4 at beta 0, i.e. silent
+    # (full 10.3 at 0.69, none 10.4). Preliminary; the authors' delta2 (0.023, 0.019) let nobody reply.
+    "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.01, 3e-4),
     # 2M steps. VBC+VDN wins 71.9% at beta 0.043 (full communication 60.2% at 0.64, none 54.7%);
     # VBC+QMIX 98.4% at 0.22 (full 99.2% at 0.81, none 94.5%).
     "2s3z": (4.0, 0.01, 3e-5, 0.01, 1e-5),
