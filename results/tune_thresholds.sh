@@ -2,7 +2,8 @@
 # How vbc.py's DEFAULTS thresholds are tuned for one scenario: train VBC+VDN and VBC+QMIX (seed 1)
 # to the budget (runs already there are reused, cut ones resumed), then play each model over a
 # (delta1, delta2) grid, 128 test battles per setting, and print eval/tradeoff.py's recommended
-# setting: the lowest beta within one standard error of the best win rate.
+# setting: the lowest beta within one standard error of the best win rate (of the best mean
+# return where no setting wins a battle).
 #   bash results/tune_thresholds.sh ENV [TOTAL_TIMESTEPS]        (default 2M steps)
 # RUN_DIR (default results/runs) and OUT_DIR (default results/tuning) say where runs and sweeps go.
 set -euo pipefail
