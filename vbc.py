@@ -128,10 +128,11 @@ class Args:
 # simulator and per stage of training: `bash results/tune_thresholds.sh ENV STEPS` trains VBC+VDN
 # and VBC+QMIX (seed 1) for STEPS, plays each model over 42 (delta1, delta2) settings, 128 test
 # battles each, and keeps the quietest setting within one standard error of the best win rate
-# (eval/tradeoff.py; the sweeps are in results/tuning/). Each row says the budget it was tuned at
-# and what its pairs, full communication and none win there. lambda is the authors' value on every
-# SMAC map (not tuned). "authors'" thresholds are the values the authors published for StarCraft II,
-# not re-tuned here. --lambda-var/--delta1/--delta2 override any of them.
+# (of the best mean return where nothing wins yet; eval/tradeoff.py, sweeps in results/tuning/).
+# Each row says the budget it was tuned at and what its pairs, full communication and none win
+# there. lambda is the authors' value on every SMAC map (not tuned). "authors'" thresholds are the
+# values the authors published for StarCraft II, not re-tuned here. --lambda-var/--delta1/--delta2
+# override any of them.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # 4M steps (vbc.py's default budget; tuned by hand before tune_thresholds.sh existed). VBC+VDN
     # wins 97.7% at beta 0.050 (full communication 95.3% at 0.97, none 89.8%); VBC+QMIX 98.4% at
@@ -343,8 +344,8 @@ class EpisodeBuffer:
 
     def state_dict(self) -> dict:
         """The episodes for a checkpoint, as tensors sharing the arrays' memory: torch.save writes
-        tensors straight to the file, but pickles numpy arrays through copies several times their
-        size (a 2.4 GB MMM buffer needed ~11 GB more to save and was killed for memory)."""
+        tensors straight to the file, but pickles numpy arrays through copies (measured: a peak of
+        4.5x their size), and an MMM run with a 2.4 GB buffer was killed for memory while saving."""
         episodes = [{k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in ep.items()}
                     for ep in self.episodes]
         return {"episodes": episodes, "next_slot": self.next_slot}
@@ -816,7 +817,7 @@ def train(args: Args) -> str:
             raise ValueError("--track needs Weights & Biases: pip install wandb") from None
         wandb.init(project=args.wandb_project, config=dataclasses.asdict(args), name=os.path.basename(run_dir),
                    id=os.path.basename(run_dir).replace("__", "-"), sync_tensorboard=True, resume="allow")
-    # On resume, TensorBoard hides what the killed run logged after its checkpoint (kept in metrics.csv too).
+    # On resume, TensorBoard hides what the killed run logged after its checkpoint, as metrics.csv drops it.
     writer = SummaryWriter(run_dir, purge_step=progress["env_steps"] + 1 if resumed is not None else None)
 
     # Acting state of the E training envs; a resumed run starts fresh episodes.
