@@ -139,7 +139,8 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # 0.086 (full 98.4% at 0.93, none 95.3%). On the 2M-step models (results/tuning/3s_vs_4z_*)
     # the same pairs give 67% at 0.083 and 81% at 0.36: the best thresholds move with training.
     "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
-    "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),  # authors'
+    # authors': the 1M-step models (results/tuning/6h_vs_8z_*) win at most 1 battle in 128 at any setting.
+    "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),
     # 1M steps, where no setting wins a battle yet, so chosen by mean test return: VBC+VDN 9.8 at
     # beta 0.25 (full communication 10.0 at 0.51, none 9.0); VBC+QMIX 10.4 at beta 0, i.e. silent
     # (full 10.3 at 0.69, none 10.4). Preliminary; the authors' delta2 (0.023, 0.019) let nobody reply.
