@@ -66,11 +66,16 @@ def pareto_front(win_rate: np.ndarray, beta: np.ndarray) -> np.ndarray:
     return ~(no_worse & better).any(axis=1)
 
 
+def finite_settings(rows: list[dict]) -> list[int]:
+    """Indices of the threshold settings proper (both thresholds finite), not the two ends."""
+    return [i for i, r in enumerate(rows) if math.isfinite(r["delta1"]) and math.isfinite(r["delta2"])]
+
+
 def recommend(rows: list[dict], episodes: int, tolerance: float | None = None) -> int:
     """Index of the cheapest finite-threshold setting that wins within ``tolerance`` of the best one.
     Where no setting wins a battle, the win rate says nothing: settings are then compared by mean
     return, within one standard error (``return_se``) of the best setting's."""
-    finite = [i for i, r in enumerate(rows) if math.isfinite(r["delta1"]) and math.isfinite(r["delta2"])]
+    finite = finite_settings(rows)
     if not finite:
         raise ValueError("no setting with finite thresholds to recommend")
     best = max(rows[i]["win_rate"] for i in finite)
@@ -153,7 +158,7 @@ def main() -> None:
     chosen = next(r for r in rows if r["recommended"])
     print(f"recommended: --delta1 {chosen['delta1']:g} --delta2 {chosen['delta2']:g} "
           f"(win {chosen['win_rate']:.1%} at beta {chosen['beta']:.4f})")
-    if chosen["win_rate"] == 0.0:
+    if not any(rows[i]["win_rate"] > 0 for i in finite_settings(rows)):
         print("note: no threshold setting won a battle, so the settings were compared by mean return "
               f"(this one {chosen['return']:.2f} +- {chosen['return_se']:.2f}); a model that wins says more")
     print(f"wrote {args.out}.png, {args.out}.svg and {args.out}.csv")
