@@ -11,6 +11,7 @@ $curves --envs $combat --metric beta --out results/beta_curves
 $curves --envs navigation --metric distance --out results/navigation_distance
 python eval/beta_table.py $runs --envs $combat --out results/beta_table
 python eval/mpe_table.py $runs --out results/mpe_table
+python eval/scripted_battles.py --out results/scripted_battles  # what attack-move alone wins, for comparison
 # Figures of single trained models: seed 1 of VBC+VDN and VBC+QMIX on each combat scenario.
 for env in $combat; do
   vdn=$(python eval/runs.py --runs results/runs "$env" vbc_vdn 1)/model.pt

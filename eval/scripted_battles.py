@@ -1,0 +1,96 @@
+"""How a scripted team fares on each combat scenario: a reference point for learned win rates.
+
+    python eval/scripted_battles.py                          # the paper's six maps and 3m
+    python eval/scripted_battles.py --envs 3s5z --episodes 512 --out results/scripted_battles
+
+The team plays ``envs.combat.scripted.attack_nearest`` (each unit attacks the nearest enemy in
+range, healers first, else walks towards the enemy; medivacs heal the most hurt ally), i.e.
+about what the built-in AI does to it. Prints, per scenario, the win rate (with its binomial
+standard error), mean return, enemies killed, allies lost and episode length over
+``--episodes`` battles; ``--out`` also writes them as ``<out>.md`` and ``<out>.csv``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import envs  # noqa: E402
+from envs.combat import PAPER_SCENARIOS  # noqa: E402
+from envs.combat.scripted import attack_nearest  # noqa: E402
+from eval.runs import write_rows  # noqa: E402
+
+
+@dataclass
+class ScriptedArgs:
+    """Play the scripted attack-nearest team on combat scenarios."""
+
+    envs: tuple[str, ...] = (*PAPER_SCENARIOS, "3m")
+    """combat scenarios to play"""
+    episodes: int = 256
+    """battles per scenario (played at once, one batch)"""
+    seed: int = 12345
+    """seed of the battles' start positions"""
+    out: str | None = None
+    """write <out>.md and <out>.csv as well"""
+
+
+def play(scenario: str, episodes: int, seed: int) -> dict[str, float]:
+    """The first battle of each of ``episodes`` parallel battles, played by the scripted team."""
+    env = envs.make(scenario, num_envs=episodes, seed=seed)
+    _, _, avail = env.reset(seed=seed)
+    active = np.ones(episodes, dtype=bool)
+    won = np.zeros(episodes, dtype=bool)
+    returns, killed, lost, length = (np.zeros(episodes) for _ in range(4))
+    while active.any():
+        _, _, avail, reward, done, info = env.step(attack_nearest(env, avail))
+        returns += np.where(active, reward, 0.0)
+        finished = active & done
+        won |= finished & info["won"]
+        for values, key in ((killed, "dead_enemies"), (lost, "dead_allies"), (length, "episode_length")):
+            values[finished] = info[key][finished]
+        active &= ~done
+    win_rate = won.mean()
+    return {"scenario": scenario, "win_rate": float(win_rate),
+            "win_rate_se": float(np.sqrt(win_rate * (1 - win_rate) / episodes)),
+            "return": float(returns.mean()), "enemies_killed": float(killed.mean()), "enemies": env.n_enemies,
+            "allies_lost": float(lost.mean()), "allies": env.n_agents, "episode_length": float(length.mean())}
+
+
+def markdown(rows: list[dict], episodes: int) -> str:
+    lines = [f"Scripted attack-nearest team, {episodes} battles per scenario (`eval/scripted_battles.py`).", "",
+             "| scenario | win rate | return | enemies killed | allies lost | episode length |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['scenario']} | {r['win_rate']:.1%} ± {r['win_rate_se']:.1%} | {r['return']:.1f} | "
+                     f"{r['enemies_killed']:.1f} of {r['enemies']} | {r['allies_lost']:.1f} of {r['allies']} | "
+                     f"{r['episode_length']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    args = tyro.cli(ScriptedArgs)
+    if args.episodes < 1:
+        raise SystemExit(f"error: --episodes must be >= 1, got {args.episodes}")
+    combat = [n for n in envs.names() if n not in envs.OTHER_ENVS]
+    unknown = [e for e in args.envs if e not in combat]
+    if unknown:
+        raise SystemExit(f"error: not combat scenarios: {', '.join(unknown)}; choose from {', '.join(combat)}")
+    rows = [play(envs.canonical_name(e), args.episodes, args.seed) for e in args.envs]
+    text = markdown(rows, args.episodes)
+    print(text, end="")
+    if args.out:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out + ".md", "w") as f:
+            f.write(text)
+        write_rows(rows, args.out + ".csv")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""The scripted attack-nearest team (envs/combat/scripted.py) and its reference table."""
+
+import numpy as np
+import pytest
+
+import envs
+from envs.combat import PAPER_SCENARIOS, CombatEnv, core
+from envs.combat.scripted import attack_nearest
+from eval.scripted_battles import markdown, play
+
+
+@pytest.mark.parametrize("scenario", [*PAPER_SCENARIOS, "3m"])
+def test_every_action_is_available_and_the_dead_no_op(scenario):
+    env = envs.make(scenario, num_envs=4, seed=1)  # invalid_action="raise": an unavailable action fails
+    _, _, avail = env.reset(seed=1)
+    for _ in range(60):
+        actions = attack_nearest(env, avail)
+        assert np.take_along_axis(avail, actions[..., None], -1).all()
+        dead = env.units[:, : env.n_agents, core.HP] <= 0
+        assert (actions[dead] == core.NO_OP).all()
+        _, _, avail, _, _, _ = env.step(actions)
+
+
+def test_fighters_attack_the_nearest_enemy_in_range_and_walk_towards_the_rest():
+    env = CombatEnv("3m", num_envs=1, seed=0, start_jitter=0.0)
+    for slot, (x, y) in enumerate([(10, 10), (10, 20), (30, 30), (14, 10), (12, 10), (20, 28)]):
+        env.set_unit(0, slot, x=x, y=y)
+    env.set_unit(0, 2, hp=0.0)
+    _, _, avail = env.observe()
+    actions = attack_nearest(env, avail)[0]
+    assert actions[0] == core.N_NON_TARGET_ACTIONS + 1  # enemy 1, 2 away, before enemy 0, 4 away
+    assert actions[1] == core.MOVE_EAST  # no enemy within 6: towards their centre (15.3, 16), mostly east
+    assert actions[2] == core.NO_OP  # dead
+
+
+def test_a_medivac_heals_the_most_hurt_ally_in_range():
+    env = CombatEnv("MMM", num_envs=1, seed=0, start_jitter=0.0)
+    medivac = env.n_agents - 1
+    assert env.unit_types[medivac].is_healer
+    for slot in range(env.n_units):
+        env.set_unit(0, slot, x=40.0 + slot, y=40.0)  # everyone far from the medivac
+    env.set_unit(0, medivac, x=5.0, y=5.0)
+    env.set_unit(0, 2, x=7.0, y=5.0, hp=30.0)  # a marine at 30 of 45
+    env.set_unit(0, 3, x=5.0, y=8.0, hp=15.0)  # a marine at 15 of 45: the one healed
+    _, _, avail = env.observe()
+    assert attack_nearest(env, avail)[0, medivac] == core.N_NON_TARGET_ACTIONS + 3
+
+
+def test_the_reference_figures_say_what_each_map_asks():
+    kite_or_lose = play("3s_vs_4z", episodes=64, seed=0)
+    mirrored = play("2s3z", episodes=128, seed=0)
+    assert kite_or_lose["win_rate"] == 0.0  # attack-move stalkers never beat the zealots
+    assert 0.1 < mirrored["win_rate"] < 0.7  # a mirror match: won sometimes, lost more often
+    assert mirrored["enemies_killed"] > 2.0 and mirrored["enemies"] == 5
+    text = markdown([kite_or_lose, mirrored], 64)
+    assert "| 3s_vs_4z | 0.0% ± 0.0% |" in text and "| 2s3z |" in text
