@@ -144,13 +144,14 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # 1M steps, where no setting wins a battle yet, so chosen by mean test return: VBC+VDN 9.8 at
     # beta 0.25 (full communication 10.0 at 0.51, none 9.0); VBC+QMIX 10.4 at beta 0, i.e. silent
     # (full 10.3 at 0.69, none 10.4). Preliminary; the authors' delta2 (0.023, 0.019) let nobody reply.
+    # The scripted attack-nearest team wins 40% here (eval/scripted_battles.py): undertrained models.
     "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.01, 3e-4),
     # 2M steps. VBC+VDN wins 71.9% at beta 0.043 (full communication 60.2% at 0.64, none 54.7%);
     # VBC+QMIX 98.4% at 0.22 (full 99.2% at 0.81, none 94.5%).
     "2s3z": (4.0, 0.01, 3e-5, 0.01, 1e-5),
     # 1M steps, where no setting wins a battle yet, so chosen by mean test return: VBC+VDN 10.3 at
     # beta 0.21 (full communication 10.3 at 0.37, none 9.3); VBC+QMIX 4.9 at beta 0, i.e. silent
-    # (full 0.6, none 4.9). Preliminary: re-tune on models that win.
+    # (full 0.6, none 4.9). Preliminary: re-tune on models that win (scripted attack-nearest wins 35%).
     "3s5z": (5.0, 0.03, 3e-5, 0.01, 1e-3),
     # 2M steps (the paper's MMM budget). VBC+VDN wins 85.9% at beta 0.15 (full communication
     # 16.4% at 0.83, none 28.1%: only the filtered messages help); VBC+QMIX 100% at 0.008 (full
