@@ -29,9 +29,9 @@ def attack_nearest(env: CombatEnv, avail: np.ndarray) -> np.ndarray:
     """Actions ``[E, N]`` for every agent of ``env``'s battles, given the masks ``avail [E, N, A]``.
 
     A fighter attacks the nearest enemy it may attack, healers first (the built-in AI's
-    priority); a healer heals the ally it may heal with
-    the lowest hp fraction. With no one in range, fighters walk towards the living enemies'
-    centre and healers towards the living fighters' centre (stop if that move is blocked).
+    priority); a healer heals the ally it may heal with the lowest hp fraction. With no one in
+    range, fighters walk towards the living enemies' centre and healers towards the living
+    fighters' centre (stop if that move is blocked).
     Dead agents take no-op. Every action returned is available.
     """
     N, M = env.n_agents, env.n_enemies
@@ -55,12 +55,12 @@ def attack_nearest(env: CombatEnv, avail: np.ndarray) -> np.ndarray:
     target_action = FIRST_TARGET + np.argmin(score, axis=-1)
 
     # Without a target: walk towards the centre of the living enemies (fighters) or fighters (healers).
-    def centre(first: int, last: int, team_alive: np.ndarray) -> np.ndarray:
-        weights = team_alive[:, first:last, None]
-        return (xy[:, first:last] * weights).sum(1) / np.maximum(weights.sum(1), 1)  # [E, 2]
+    def centre(points: np.ndarray, counted: np.ndarray) -> np.ndarray:  # [E, K, 2], [E, K] -> [E, 1, 2]
+        weights = counted[..., None]
+        return (points * weights).sum(1, keepdims=True) / np.maximum(weights.sum(1, keepdims=True), 1)
 
-    fighters_alive = alive[:, :N] & ~healer
-    goal = np.where(healer[None, :, None], centre(0, N, fighters_alive)[:, None], centre(N, N + M, alive)[:, None])
+    fighters_centre = centre(xy[:, :N], alive[:, :N] & ~healer)
+    goal = np.where(healer[None, :, None], fighters_centre, centre(xy[:, N:], alive[:, N:]))  # [E, N, 2]
     move = _step_towards(goal[..., 0] - xy[:, :N, 0], goal[..., 1] - xy[:, :N, 1])
     move_ok = np.take_along_axis(avail, move[..., None], axis=-1)[..., 0]
     walk = np.where(move_ok, move, core.STOP)
