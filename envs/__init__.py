@@ -40,6 +40,11 @@ def names() -> list[str]:
     return list(SCENARIOS) + list(ALIASES) + list(OTHER_ENVS)
 
 
+def combat_names() -> list[str]:
+    """The names of the combat scenarios (aliases included): what envs.combat simulates."""
+    return list(SCENARIOS) + list(ALIASES)
+
+
 def canonical_name(name: str) -> str:
     """The env's own name for ``name`` (aliases such as "corridor" resolved); a ValueError if unknown."""
     if ":" in name:  # a user's factory, "package.module:function"

@@ -53,9 +53,8 @@ def play_battle(path: str, seed: int,
     learner, run_args = vbc.load_learner(path)
     scenario = envs.canonical_name(run_args.env)
     if scenario in envs.OTHER_ENVS or ":" in scenario:
-        combat = [n for n in envs.names() if n not in envs.OTHER_ENVS]
         raise ValueError(f"{path!r} was trained on {scenario!r}; only combat scenarios can be rendered "
-                         f"({', '.join(combat)})")
+                         f"({', '.join(envs.combat_names())})")
     battle: CombatEnv = envs.make(scenario, num_envs=1, seed=seed, render_mode="rgb_array", autoreset=False,
                                   **vbc.parse_env_kwargs(run_args.env_kwargs))
     env = CommCounter(battle, seed=seed)

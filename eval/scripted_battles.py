@@ -78,7 +78,7 @@ def main() -> None:
     args = tyro.cli(ScriptedArgs)
     if args.episodes < 1:
         raise SystemExit(f"error: --episodes must be >= 1, got {args.episodes}")
-    combat = [n for n in envs.names() if n not in envs.OTHER_ENVS]
+    combat = envs.combat_names()
     unknown = [e for e in args.envs if e not in combat]
     if unknown:
         raise SystemExit(f"error: not combat scenarios: {', '.join(unknown)}; choose from {', '.join(combat)}")
