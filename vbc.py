@@ -29,6 +29,7 @@ import json
 import math
 import os
 import random
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -898,6 +899,8 @@ def train(args: Args) -> str:
 
 
 def main() -> None:
+    # A shell starts background jobs with SIGINT ignored; restore Ctrl-C/kill -INT so such a run stops too.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     args = tyro.cli(Args)
     try:
         run_dir = train(args)

@@ -264,6 +264,19 @@ def test_unknown_env_is_a_clear_error(tmp_path):
         vbc.train(args(env="4s_vs_4z", run_dir=str(tmp_path)))
 
 
+def test_the_command_line_stops_on_sigint_even_when_started_with_it_ignored(monkeypatch):
+    # A shell starts background jobs (nohup, &) with SIGINT ignored; vbc.py must still stop on kill -INT.
+    import signal
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        monkeypatch.setattr(sys, "argv", ["vbc.py", "--env", "4s_vs_4z"])
+        with pytest.raises(SystemExit, match="error: unknown env '4s_vs_4z'"):
+            vbc.main()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 # ----------------------------------------------------------------------------- runs
 
 def short_run(tmp_path, **overrides) -> str:
