@@ -5,7 +5,8 @@
 # setting: the lowest beta within one standard error of the best win rate (of the best mean
 # return where no setting wins a battle).
 #   bash results/tune_thresholds.sh ENV [TOTAL_TIMESTEPS]        (default 2M steps)
-# RUN_DIR (default results/runs) and OUT_DIR (default results/tuning) say where runs and sweeps go.
+# RUN_DIR (default results/runs) and OUT_DIR (default results/tuning) say where runs and sweeps go;
+# VBC_ARGS adds vbc.py flags to new runs, written with '=': VBC_ARGS="--train-every-episodes=2".
 set -euo pipefail
 cd "$(dirname "$0")/.."
 env=${1:?usage: bash results/tune_thresholds.sh ENV [TOTAL_TIMESTEPS]}
@@ -14,7 +15,7 @@ run_dir=${RUN_DIR:-results/runs}
 out_dir=${OUT_DIR:-results/tuning}
 mkdir -p "$out_dir"
 python eval/run_experiments.py --envs "$env" --methods vbc_vdn vbc_qmix --seeds 1 --total-timesteps "$steps" \
-  --run-dir "$run_dir"
+  --run-dir "$run_dir" --vbc-args="${VBC_ARGS:-}"
 for method in vbc_vdn vbc_qmix; do
   run=$(python eval/runs.py --runs "$run_dir" "$env" "$method" 1)
   python eval/tradeoff.py --checkpoint "$run/model.pt" --episodes 128 --out "$out_dir/${env}_${method}" \
