@@ -150,10 +150,11 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # 2M steps. VBC+VDN wins 71.9% at beta 0.043 (full communication 60.2% at 0.64, none 54.7%);
     # VBC+QMIX 98.4% at 0.22 (full 99.2% at 0.81, none 94.5%).
     "2s3z": (4.0, 0.01, 3e-5, 0.01, 1e-5),
-    # 1M steps, where no setting wins a battle yet, so chosen by mean test return: VBC+VDN 10.3 at
-    # beta 0.21 (full communication 10.3 at 0.37, none 9.3); VBC+QMIX 4.9 at beta 0, i.e. silent
-    # (full 0.6, none 4.9). Preliminary: re-tune on models that win (scripted attack-nearest wins 35%).
-    "3s5z": (5.0, 0.03, 3e-5, 0.01, 1e-3),
+    # Models trained with --train-every-episodes 2 (results/runs_train_every_2/; with the authors' 1
+    # gradient step per 8 episodes none won a battle in 1M steps). VBC+VDN at 1.84M steps wins 64.1%
+    # at beta 0.15 (full communication 62.5% at 0.40, none 49.2%); VBC+QMIX at 1.6M wins 100% with
+    # no messages at all (full 98.4% at 0.83), so its pair lets nobody reply.
+    "3s5z": (5.0, 0.03, 1e-5, 0.01, 3e-3),
     # 2M steps (the paper's MMM budget). VBC+VDN wins 85.9% at beta 0.15 (full communication
     # 16.4% at 0.83, none 28.1%: only the filtered messages help); VBC+QMIX 100% at 0.008 (full
     # 96.1% at 0.59, none 98.4%). The SC2 delta2 0.002 let almost no VBC+VDN agent reply.
