@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import signal
 import sys
 
 import numpy as np
@@ -266,7 +267,6 @@ def test_unknown_env_is_a_clear_error(tmp_path):
 
 def test_the_command_line_stops_on_sigint_even_when_started_with_it_ignored(monkeypatch):
     # A shell starts background jobs (nohup, &) with SIGINT ignored; vbc.py must still stop on kill -INT.
-    import signal
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         monkeypatch.setattr(sys, "argv", ["vbc.py", "--env", "4s_vs_4z"])
