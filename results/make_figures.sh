@@ -12,13 +12,15 @@ $curves --envs navigation --metric distance --out results/navigation_distance
 python eval/beta_table.py $runs --envs $combat --out results/beta_table
 python eval/mpe_table.py $runs --out results/mpe_table
 python eval/scripted_battles.py --out results/scripted_battles  # what attack-move alone wins, for comparison
-# Figures of single trained models: seed 1 of VBC+VDN and VBC+QMIX on each combat scenario of the
-# grid, and on 3s5z, trained with --train-every-episodes 2 (results/runs_train_every_2, README).
-for spec in 3m:results/runs 2s3z:results/runs 3s_vs_4z:results/runs 3s5z:results/runs_train_every_2; do
-  env=${spec%%:*} root=${spec#*:}
+# Figures of single trained models: seed 1 of VBC+VDN and VBC+QMIX of one scenario in one run folder.
+single_model_figures() {
+  local env=$1 root=$2 vdn qmix
   vdn=$(python eval/runs.py --runs "$root" "$env" vbc_vdn 1)/model.pt
   qmix=$(python eval/runs.py --runs "$root" "$env" vbc_qmix 1)/model.pt
   python eval/plot_beta_episode.py --models "$vdn" "$qmix" --out results/beta_episode_$env
   python eval/render_battles.py --model "$vdn" --out results/battle_$env
   python eval/tradeoff.py --checkpoint "$vdn" --out results/tradeoff_$env
-done
+}
+for env in $combat; do single_model_figures "$env" results/runs; done
+# 3s5z from its models trained with --train-every-episodes 2 (README, "The big maps learn ...").
+single_model_figures 3s5z results/runs_train_every_2
