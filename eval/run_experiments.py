@@ -149,8 +149,10 @@ def run_grid(args: RunnerArgs) -> dict[str, list[str]]:
     os.makedirs(log_dir, exist_ok=True)
     environment = child_environment(args.threads_per_run)
     waiting, running = list(todo), {}
+    # Runs report progress in bursts (one metrics row per evaluation), so the rate is the average
+    # since the start (smoothing=0), not tqdm's moving average of bursts, which reads 10x too high.
     bar = tqdm(total=args.total_timesteps * len(jobs), initial=steps_reached(args, jobs), unit="step",
-               dynamic_ncols=True, desc="grid")
+               dynamic_ncols=True, desc="grid", smoothing=0)
     try:
         while waiting or running:
             while waiting and len(running) < args.jobs:
