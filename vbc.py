@@ -60,8 +60,9 @@ class Args:
     """name of this experiment, part of the run folder's name (default: the method, e.g. vbc_vdn, fc, qmix)"""
     seed: int = 1
     """seed of the environments, the network and the exploration"""
-    total_timesteps: int = 4_000_000
-    """environment steps to train for, summed over the parallel environments (3s_vs_4z: ~26 min on 2 cores)"""
+    total_timesteps: int | None = None
+    """environment steps to train for, summed over the parallel environments (default 4,000,000, 3s_vs_4z: ~26 min
+    on 2 cores; with --resume, the run's own budget, or this one to extend or shorten it)"""
     num_envs: int = 8
     """battles played side by side while collecting"""
     cuda: bool = False
@@ -115,7 +116,8 @@ class Args:
     save_model: bool = True
     """after every evaluation, write checkpoint.pt (all training state, for --resume) and model.pt (networks only)"""
     resume: str | None = None
-    """checkpoint to continue a run from; the run goes on in that checkpoint's folder"""
+    """checkpoint to continue a run from, in that checkpoint's folder and with its settings (only --total-timesteps
+    and --cuda may be given with it)"""
     track: bool = False
     """log to Weights & Biases (needs `pip install wandb`)"""
     wandb_project: str = "vbc"
@@ -180,6 +182,10 @@ def default_schednet_k(n_agents: int) -> int:
     return max(1, n_agents // 2)
 
 
+DEFAULT_TOTAL_TIMESTEPS = 4_000_000
+RESUME_MAY_CHANGE = ("resume", "total_timesteps", "cuda", "env")  # the rest of a resumed run is its args.json
+
+
 def resolve_args(args: Args, n_agents: int) -> Args:
     """Fill the scenario defaults and refuse inconsistent settings with a clear message."""
     row = DEFAULTS.get(envs.canonical_name(args.env), FALLBACK_DEFAULTS)
@@ -194,6 +200,8 @@ def resolve_args(args: Args, n_agents: int) -> Args:
     if not math.isfinite(lambda_var) or lambda_var < 0:
         raise ValueError(f"--lambda-var must be a finite number >= 0, got {lambda_var}")
     k = args.schednet_k if args.schednet_k is not None else default_schednet_k(n_agents)
+    if args.total_timesteps is None:
+        args = dataclasses.replace(args, total_timesteps=DEFAULT_TOTAL_TIMESTEPS)
     if args.comm == "schednet" and not 1 <= k <= n_agents:
         raise ValueError(f"--schednet-k must be between 1 and the number of agents ({n_agents}), got {k}")
     for name in ("total_timesteps", "num_envs", "buffer_size", "batch_size", "train_every_episodes",
@@ -773,8 +781,13 @@ def train(args: Args) -> str:
         saved = Args(**resumed["args"])
         if envs.canonical_name(args.env) != resumed["env"] and args.env != Args.env:
             raise ValueError(f"checkpoint {args.resume!r} is from env {resumed['env']!r}, not {args.env!r}")
-        args = dataclasses.replace(saved, resume=args.resume, total_timesteps=max(args.total_timesteps,
-                                                                                   saved.total_timesteps))
+        given = [f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(Args)
+                 if f.name not in RESUME_MAY_CHANGE and getattr(args, f.name) != f.default]
+        if given:
+            raise ValueError(f"--resume goes on with the run's own settings (its args.json); only --total-timesteps "
+                             f"and --cuda may be given with it, not {', '.join(given)}")
+        total = saved.total_timesteps if args.total_timesteps is None else args.total_timesteps
+        args = dataclasses.replace(saved, resume=args.resume, cuda=args.cuda or saved.cuda, total_timesteps=total)
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
     rng = seed_everything(args.seed)
     env_kwargs = parse_env_kwargs(args.env_kwargs)
@@ -785,8 +798,8 @@ def train(args: Args) -> str:
     dims = {"n_agents": env.n_agents, "obs_dim": env.obs_dim, "state_dim": env.state_dim, "n_actions": env.n_actions}
     learner = Learner(args, env.n_agents, env.obs_dim, env.state_dim, env.n_actions, device)
     buffer = EpisodeBuffer(args.buffer_size)
-    progress = {"env_steps": 0, "episodes": 0, "grad_steps": 0, "last_target_update": 0, "last_eval": -1,
-                "wall_time": 0.0, "td_loss": float("nan"), "var_loss": float("nan")}
+    progress = {"env_steps": 0, "episodes": 0, "grad_steps": 0, "episodes_since_train": 0, "last_target_update": 0,
+                "last_eval": -1, "wall_time": 0.0, "td_loss": float("nan"), "var_loss": float("nan")}
 
     if resumed is not None:
         if resumed["dims"] != dims:
@@ -797,7 +810,7 @@ def train(args: Args) -> str:
         learner.target_mixer.load_state_dict(resumed["target_mixer"])
         learner.optimizer.load_state_dict(resumed["optimizer"])
         buffer.load_state_dict(resumed["buffer"])
-        progress = resumed["progress"]
+        progress = {"episodes_since_train": 0, **resumed["progress"]}  # (checkpoints before it was kept lack it)
         rng.bit_generator.state = resumed["rng"]["numpy"]
         torch.set_rng_state(resumed["rng"]["torch"])
         random.setstate(resumed["rng"]["python"])
@@ -830,7 +843,6 @@ def train(args: Args) -> str:
     h = torch.zeros(E * N, args.hidden_dim, device=device)
     last = np.zeros((E, N), dtype=np.int64)
     episode_steps: list[list[tuple]] = [[] for _ in range(E)]
-    episodes_since_train = 0
     session_start, wall_before, start_steps = time.perf_counter(), progress["wall_time"], progress["env_steps"]
     bar = tqdm(total=args.total_timesteps, initial=progress["env_steps"], unit="step", dynamic_ncols=True,
                desc=f"{args.comm}+{args.mixer} {envs.canonical_name(args.env)}")
@@ -877,11 +889,14 @@ def train(args: Args) -> str:
         h = forget_finished(h, done, N)
         progress["env_steps"] += E
         progress["episodes"] += int(done.sum())
-        episodes_since_train += int(done.sum())
         bar.update(E)
 
-        while episodes_since_train >= args.train_every_episodes and len(buffer) >= args.batch_size:
-            episodes_since_train -= args.train_every_episodes
+        # One gradient step per train_every_episodes new episodes, from the first full batch on (no
+        # backlog of steps on the same first episodes while the buffer fills).
+        if len(buffer) >= args.batch_size:
+            progress["episodes_since_train"] += int(done.sum())
+        while progress["episodes_since_train"] >= args.train_every_episodes:
+            progress["episodes_since_train"] -= args.train_every_episodes
             td, var = learner.train_step(buffer.sample(args.batch_size, rng))
             progress["td_loss"], progress["var_loss"] = td, var
             progress["grad_steps"] += 1

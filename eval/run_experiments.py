@@ -48,7 +48,7 @@ class RunnerArgs:
     """seeds per (env, method): first-seed, first-seed + 1, ..."""
     first_seed: int = 1
     """the first seed"""
-    total_timesteps: int = vbc.Args.total_timesteps
+    total_timesteps: int = vbc.DEFAULT_TOTAL_TIMESTEPS
     """environment steps per run"""
     run_dir: str = "runs"
     """where the run folders are (and are looked for)"""

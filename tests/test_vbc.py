@@ -333,6 +333,25 @@ def test_resume_goes_on_from_the_checkpoint(tmp_path):
     assert payload["progress"]["env_steps"] == 400 and len(payload["buffer"]["episodes"]) > 0
 
 
+def test_resume_keeps_the_runs_budget_unless_told_and_refuses_other_flags(tmp_path):
+    run_dir = short_run(tmp_path, total_timesteps=200)
+    checkpoint = os.path.join(run_dir, "checkpoint.pt")
+    vbc.train(args(resume=checkpoint))  # no --total-timesteps: the run's own 200, not the 4M default
+    rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
+    assert [int(r["env_steps"]) for r in rows] == [0, 200]
+    assert json.load(open(os.path.join(run_dir, "args.json")))["total_timesteps"] == 200
+    with pytest.raises(ValueError, match="only --total-timesteps and --cuda may be given with it, not --seed, --lr"):
+        vbc.train(args(resume=checkpoint, lr=1e-3, seed=7))
+
+
+def test_gradient_steps_start_with_the_first_full_batch_without_a_backlog(tmp_path):
+    run_dir = short_run(tmp_path, batch_size=8, train_every_episodes=2, total_timesteps=800, eval_interval=800)
+    progress = vbc.load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))["progress"]
+    # Episodes finished before the buffer held 8 earn no gradient steps: one step per 2 episodes after.
+    assert progress["episodes"] > 16
+    assert (progress["episodes"] - 8) // 2 <= progress["grad_steps"] <= (progress["episodes"] - 8) // 2 + 1
+
+
 def test_resume_drops_the_row_of_an_evaluation_whose_checkpoint_was_not_saved(tmp_path):
     run_dir = short_run(tmp_path, total_timesteps=200)
     metrics = os.path.join(run_dir, "metrics.csv")
