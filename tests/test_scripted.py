@@ -46,6 +46,26 @@ def test_a_medivac_heals_the_most_hurt_ally_in_range():
     assert attack_nearest(env, avail)[0, medivac] == core.N_NON_TARGET_ACTIONS + 3
 
 
+def test_fighters_go_for_a_healer_first_but_never_one_they_cannot_hurt():
+    env = CombatEnv("MMM", num_envs=1, seed=0, start_jitter=0.0)
+    N = env.n_agents
+    marauder, marine = 0, 2
+    enemy_medivac, enemy_marine = N + 9, N + 2
+    assert env.unit_types[enemy_medivac].is_healer and env.unit_types[marauder].name == "marauder"
+    for slot in range(env.n_units):
+        env.set_unit(0, slot, x=2.0 + 1.5 * (slot % 10), y=30.0 if slot < N else 2.0)  # the armies far apart
+    env.set_unit(0, marauder, x=10.0, y=10.0)
+    env.set_unit(0, marine, x=10.0, y=14.0)
+    env.set_unit(0, enemy_medivac, x=10.0, y=12.0)  # within 6 of both, 2 away
+    env.set_unit(0, enemy_marine, x=11.0, y=14.0)  # within 6 of both: 1 from the marine, 4.1 from the marauder
+    _, _, avail = env.observe()
+    actions = attack_nearest(env, avail)[0]
+    first_enemy = core.N_NON_TARGET_ACTIONS
+    assert avail[0, marauder, first_enemy + 9]  # attacking the medivac is available, as in SMAC ...
+    assert actions[marauder] == first_enemy + 2  # ... but a marauder cannot hit air: the marine
+    assert actions[marine] == first_enemy + 9  # a marine shoots the healer before the nearer marine
+
+
 def test_the_reference_figures_say_what_each_map_asks():
     kite_or_lose = play("3s_vs_4z", episodes=64, seed=0)
     mirrored = play("2s3z", episodes=128, seed=0)

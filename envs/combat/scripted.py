@@ -28,7 +28,7 @@ def _step_towards(goal_dx: np.ndarray, goal_dy: np.ndarray) -> np.ndarray:
 def attack_nearest(env: CombatEnv, avail: np.ndarray) -> np.ndarray:
     """Actions ``[E, N]`` for every agent of ``env``'s battles, given the masks ``avail [E, N, A]``.
 
-    A fighter attacks the nearest enemy it may attack, healers first (the built-in AI's
+    A fighter attacks the nearest enemy it may attack and can hurt, healers first (the built-in AI's
     priority); a healer heals the ally it may heal with the lowest hp fraction. With no one in
     range, fighters walk towards the living enemies' centre and healers towards the living
     fighters' centre (stop if that move is blocked).
@@ -45,13 +45,16 @@ def attack_nearest(env: CombatEnv, avail: np.ndarray) -> np.ndarray:
     enemy_distance = np.linalg.norm(xy[:, :N, None, :] - xy[:, None, N:, :], axis=-1)  # [E, N, M]
     enemy_healer = np.array([t.is_healer for t in env.unit_types[N:]])
     enemy_distance = enemy_distance + np.where(enemy_healer, 0.0, 1e6)  # any healer in range before the rest
+    # Never an enemy it cannot hurt: attacking is available (as in SMAC), but a marauder ordered
+    # onto the air medivac would stand under it for good.
+    enemy_distance = np.where(env._damage[:N, N:] > 0.0, enemy_distance, np.inf)
     hp_max = np.array([t.hp for t in env.unit_types[:N]])
     hp_fraction = units[:, :N, core.HP] / hp_max  # [E, N]
     score = np.full(targets.shape, np.inf)
     score[:, ~healer, :M] = enemy_distance[:, ~healer]
     score[:, healer, :N] = hp_fraction[:, None, :]
     score = np.where(targets, score, np.inf)
-    has_target = targets.any(-1)
+    has_target = np.isfinite(score).any(-1)
     target_action = FIRST_TARGET + np.argmin(score, axis=-1)
 
     # Without a target: walk towards the centre of the living enemies (fighters) or fighters (healers).
