@@ -2,12 +2,15 @@
 
     python eval/scripted_battles.py                          # the paper's six maps and 3m
     python eval/scripted_battles.py --envs 3s5z --episodes 512 --out results/scripted_battles
+    python eval/scripted_battles.py --team stop --auto-acquire   # what standing still wins with SC2's idle rule
 
 The team plays ``envs.combat.scripted.attack_nearest`` (each unit attacks the nearest enemy in
 range, healers first, else walks towards the enemy; medivacs heal the most hurt ally), i.e.
 about what the built-in AI does to it. Prints, per scenario, the win rate (with its binomial
 standard error), mean return, enemies killed, allies lost and episode length over
 ``--episodes`` battles; ``--out`` also writes them as ``<out>.md`` and ``<out>.csv``.
+``--team stop`` has every agent stop every step instead (it wins nothing unless idle agents
+fight back, ``--auto-acquire``: the simulator's StarCraft II rule, off by default as in SMAClite).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import tyro
@@ -22,7 +26,7 @@ import tyro
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs  # noqa: E402
-from envs.combat import PAPER_SCENARIOS  # noqa: E402
+from envs.combat import PAPER_SCENARIOS, core  # noqa: E402
 from envs.combat.scripted import attack_nearest  # noqa: E402
 from eval.runs import write_rows  # noqa: E402
 
@@ -33,6 +37,10 @@ class ScriptedArgs:
 
     envs: tuple[str, ...] = (*PAPER_SCENARIOS, "3m")
     """combat scenarios to play"""
+    team: Literal["attack_nearest", "stop"] = "attack_nearest"
+    """the scripted team: attack the nearest enemy (envs.combat.scripted), or stop every step"""
+    auto_acquire: bool = False
+    """idle agents attack what comes near (StarCraft II's rule; the simulator's auto_acquire option)"""
     episodes: int = 256
     """battles per scenario (played at once, one batch)"""
     seed: int = 12345
@@ -41,15 +49,18 @@ class ScriptedArgs:
     """write <out>.md and <out>.csv as well"""
 
 
-def play(scenario: str, episodes: int, seed: int) -> dict[str, float]:
+def play(scenario: str, episodes: int, seed: int, team: str = "attack_nearest",
+         auto_acquire: bool = False) -> dict[str, float]:
     """The first battle of each of ``episodes`` parallel battles, played by the scripted team."""
-    env = envs.make(scenario, num_envs=episodes, seed=seed)
+    env = envs.make(scenario, num_envs=episodes, seed=seed, auto_acquire=auto_acquire)
     _, _, avail = env.reset(seed=seed)
     active = np.ones(episodes, dtype=bool)
     won = np.zeros(episodes, dtype=bool)
     returns, killed, lost, length = (np.zeros(episodes) for _ in range(4))
     while active.any():
-        _, _, avail, reward, done, info = env.step(attack_nearest(env, avail))
+        actions = attack_nearest(env, avail) if team == "attack_nearest" else np.where(
+            avail[..., core.STOP], core.STOP, core.NO_OP)
+        _, _, avail, reward, done, info = env.step(actions)
         returns += np.where(active, reward, 0.0)
         finished = active & done
         won |= finished & info["won"]
@@ -63,8 +74,11 @@ def play(scenario: str, episodes: int, seed: int) -> dict[str, float]:
             "allies_lost": float(lost.mean()), "allies": env.n_agents, "episode_length": float(length.mean())}
 
 
-def markdown(rows: list[dict], episodes: int) -> str:
-    lines = [f"Scripted attack-nearest team, {episodes} battles per scenario (`eval/scripted_battles.py`).", "",
+def markdown(rows: list[dict], episodes: int, team: str = "attack_nearest", auto_acquire: bool = False) -> str:
+    who = "Scripted attack-nearest team" if team == "attack_nearest" else "A team that only stops"
+    flags = (" --team stop" if team == "stop" else "") + (" --auto-acquire" if auto_acquire else "")
+    rule = ", idle agents fighting what comes near (auto_acquire)" if auto_acquire else ""
+    lines = [f"{who}{rule}, {episodes} battles per scenario (`eval/scripted_battles.py{flags}`).", "",
              "| scenario | win rate | return | enemies killed | allies lost | episode length |",
              "|---|---|---|---|---|---|"]
     for r in rows:
@@ -82,8 +96,8 @@ def main() -> None:
     unknown = [e for e in args.envs if e not in combat]
     if unknown:
         raise SystemExit(f"error: not combat scenarios: {', '.join(unknown)}; choose from {', '.join(combat)}")
-    rows = [play(envs.canonical_name(e), args.episodes, args.seed) for e in args.envs]
-    text = markdown(rows, args.episodes)
+    rows = [play(envs.canonical_name(e), args.episodes, args.seed, args.team, args.auto_acquire) for e in args.envs]
+    text = markdown(rows, args.episodes, args.team, args.auto_acquire)
     print(text, end="")
     if args.out:
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)

@@ -12,6 +12,8 @@ $curves --envs navigation --metric distance --out results/navigation_distance
 python eval/beta_table.py $runs --envs $combat --out results/beta_table
 python eval/mpe_table.py $runs --out results/mpe_table
 python eval/scripted_battles.py --out results/scripted_battles  # what attack-move alone wins, for comparison
+# ... and standing still where idle agents fight back (the simulator's auto_acquire, StarCraft II's rule)
+python eval/scripted_battles.py --team stop --auto-acquire --out results/stop_battles_auto_acquire
 # Figures of single trained models: seed 1 of VBC+VDN and VBC+QMIX of one scenario in one run folder.
 single_model_figures() {
   local env=$1 root=$2 vdn qmix

@@ -241,6 +241,50 @@ def test_units_stay_inside_the_map():
     assert figures(env, 0)["x"] == pytest.approx(UNIT_TYPES["stalker"].radius)
 
 
+# --------------------------------------------------------------------------- idle agents
+
+@pytest.mark.parametrize("auto_acquire", [False, True])
+def test_a_stopped_agent_fights_back_only_with_auto_acquire(auto_acquire):
+    # 2s3z: agent 2 and enemy 7 are zealots, 3 apart; the enemy's AI attacks, the agent only stops.
+    env = battle("2s3z", keep=[2, 7], auto_acquire=auto_acquire)
+    env.set_unit(0, 2, x=4.0, y=4.0)
+    env.set_unit(0, 7, x=7.0, y=4.0)
+    rewards = [act(env)[3][0] for _ in range(4)]
+    assert figures(env, 2)["shield"] < 50.0  # the enemy closed in and struck either way
+    if auto_acquire:  # SC2: an idle unit attacks what comes near; the agent earned reward without an order
+        assert figures(env, 7)["shield"] < 50.0 and sum(rewards) > 0.0
+    else:  # SMAClite: a stopped unit does nothing
+        assert figures(env, 7)["shield"] == 50.0 and sum(rewards) == 0.0
+
+
+@pytest.mark.parametrize("auto_acquire", [False, True])
+def test_an_agent_whose_target_dies_takes_the_nearest_next_one_only_with_auto_acquire(auto_acquire):
+    # 3m: agent 0 shoots enemy slot 3 (1 hp left); enemies 4 (near) and 5 (farther) are within its scan range.
+    env = battle("3m", keep=[0, 3, 4, 5], auto_acquire=auto_acquire)
+    env.set_unit(0, 0, x=4.0, y=4.0)
+    env.set_unit(0, 3, x=8.0, y=4.0, hp=1.0)
+    env.set_unit(0, 4, x=4.0, y=7.0)
+    env.set_unit(0, 5, x=4.0, y=8.5)
+    env.observe()
+    act(env, a0=core.N_NON_TARGET_ACTIONS + 0)
+    assert figures(env, 3)["hp"] == 0.0
+    assert env.orders[0, 0, core.ORDER] == core.IDLE
+    assert env.orders[0, 0, core.TARGET] == (4 if auto_acquire else -1)
+
+
+def test_auto_acquire_leaves_moving_agents_and_the_enemy_ai_alone():
+    # A moving agent does not stop to fight (SC2's move ignores enemies); the enemies' AI is the same.
+    runs = []
+    for auto_acquire in (False, True):
+        env = battle("3m", keep=[0, 3], auto_acquire=auto_acquire)
+        env.set_unit(0, 0, x=4.0, y=4.0)
+        env.set_unit(0, 3, x=8.0, y=8.0)
+        act(env, a0=MOVE_EAST)
+        runs.append((figures(env, 0), figures(env, 3)))
+    assert runs[0] == runs[1]
+    assert runs[1][1]["hp"] == 45.0  # the moving agent never fired
+
+
 # --------------------------------------------------------------------------- availability
 
 def test_attack_is_available_only_within_shooting_range():

@@ -74,3 +74,11 @@ def test_the_reference_figures_say_what_each_map_asks():
     assert mirrored["enemies_killed"] > 2.0 and mirrored["enemies"] == 5
     text = markdown([kite_or_lose, mirrored], 64)
     assert "| 3s_vs_4z | 0.0% ± 0.0% |" in text and "| 2s3z |" in text
+
+
+def test_a_team_that_only_stops_wins_only_where_idle_agents_fight_back():
+    idle = play("6z_vs_24zerg", episodes=64, seed=0, team="stop")
+    fights_back = play("6z_vs_24zerg", episodes=64, seed=0, team="stop", auto_acquire=True)
+    assert idle["return"] == 0.0 and idle["enemies_killed"] == 0.0  # SMAClite's rule: stopped units do nothing
+    assert fights_back["win_rate"] > 0.1 and fights_back["enemies_killed"] > 15  # SC2's: the zealots hold and fight
+    assert "only stops, idle agents fighting" in markdown([fights_back], 64, team="stop", auto_acquire=True)

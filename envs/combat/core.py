@@ -13,7 +13,8 @@ one call (``numba.prange`` spreads them over the cores):
   second: weapon range plus both radii).
 
 One agent step is ``TICKS_PER_STEP`` ticks of ``TICK`` seconds. Each tick, in order:
-1. the built-in AI picks targets for enemy units (attack-move, see ``_enemy_ai``);
+1. the built-in AI picks targets for enemy units (attack-move, see ``_pick_targets``), and
+   so do idle agents where the env's ``auto_acquire`` is on (their ``AUTO_ACQUIRE`` stat);
 2. every unit with a target in reach fires (if its weapon is ready) or heals; every other
    unit with somewhere to go moves there at its speed. Firing is simultaneous: all intents
    are taken from the start-of-tick positions, then the hits land in slot order;
@@ -54,9 +55,10 @@ ORDER, TARGET, FIRED = range(3)
 N_ORDER_FIELDS = 3
 IDLE, MOVE, ATTACK = 0, 1, 2
 # stats[slot, field]
+# AUTO_ACQUIRE > 0: an idle agent fights what comes near (CombatEnv's auto_acquire option).
 (HP_MAX, SHIELD_MAX, ARMOR, HITS, COOLDOWN_MAX, SPEED, RADIUS, AIR, HEALER, HP_REGEN,
- HEAL_RATE, HEAL_PER_ENERGY, ENERGY_MAX, ENERGY_REGEN, SCAN_RANGE) = range(15)
-N_STAT_FIELDS = 15
+ HEAL_RATE, HEAL_PER_ENERGY, ENERGY_MAX, ENERGY_REGEN, SCAN_RANGE, AUTO_ACQUIRE) = range(16)
+N_STAT_FIELDS = 16
 
 
 @njit(cache=True, inline="always")
@@ -68,23 +70,29 @@ def _dist(units, a, b):
 
 @njit(cache=True)
 def _is_attacking(orders, attacker, target):
-    return orders[attacker, ORDER] == ATTACK and orders[attacker, TARGET] == target
+    return orders[attacker, TARGET] == target  # (a moving unit has no target)
 
 
 @njit(cache=True)
-def _enemy_ai(units, orders, stats, damage, reach, n_agents, attack_x, attack_y):
-    """Attack-move for every enemy unit, as SMAClite's built-in AI does.
+def _pick_targets(units, orders, stats, damage, reach, n_agents, attack_x, attack_y):
+    """Attack-move for every enemy unit, as SMAClite's built-in AI does; and, where the env's
+    ``auto_acquire`` is on, the same choice of target for idle agents, who stay put without one.
 
     A unit keeps its target while the target lives and is in reach or is attacking it.
-    Without one it picks, among allies it can hit that are within its scan range or are
-    attacking it, the one with the best (priority, distance): healers first. An enemy
-    healer heals the most damaged teammate within its scan range. A unit with no target
-    moves on towards the attack point.
+    Without one it picks, among foes it can hit that are within its scan range or are
+    attacking it, the one with the best (priority, distance): healers first. A healer heals
+    the most damaged teammate within its scan range. An enemy with no target moves on towards
+    the attack point.
     """
     n_units = units.shape[0]
-    for u in range(n_agents, n_units):
+    for u in range(n_units):
         if units[u, HP] <= 0.0:
             continue
+        enemy = u >= n_agents
+        if not enemy and (stats[u, AUTO_ACQUIRE] == 0.0 or orders[u, ORDER] != IDLE):
+            continue
+        foes_from, foes_to = (0, n_agents) if enemy else (n_agents, n_units)
+        team_from, team_to = (n_agents, n_units) if enemy else (0, n_agents)
         healer = stats[u, HEALER] > 0.0
         t = orders[u, TARGET]
         if t >= 0:  # keep or drop the current target
@@ -98,7 +106,7 @@ def _enemy_ai(units, orders, stats, damage, reach, n_agents, attack_x, attack_y)
         if t < 0:  # look for a new one
             best_key0, best_key1 = 2.0, np.inf
             if healer:
-                for v in range(n_agents, n_units):
+                for v in range(team_from, team_to):
                     if v == u or units[v, HP] <= 0.0 or stats[v, HEALER] > 0.0:
                         continue
                     if units[v, HP] >= stats[v, HP_MAX]:
@@ -109,7 +117,7 @@ def _enemy_ai(units, orders, stats, damage, reach, n_agents, attack_x, attack_y)
                         if key0 < best_key0 or (key0 == best_key0 and d < best_key1):
                             best_key0, best_key1, t = key0, d, v
             else:
-                for v in range(n_agents):
+                for v in range(foes_from, foes_to):
                     if units[v, HP] <= 0.0 or damage[u, v] <= 0.0:
                         continue
                     d = _dist(units, u, v)
@@ -118,6 +126,8 @@ def _enemy_ai(units, orders, stats, damage, reach, n_agents, attack_x, attack_y)
                         if key0 < best_key0 or (key0 == best_key0 and d < best_key1):
                             best_key0, best_key1, t = key0, d, v
         orders[u, TARGET] = t
+        if not enemy:  # an idle agent keeps its IDLE order, with or without a target
+            continue
         if t >= 0:
             orders[u, ORDER] = ATTACK
         else:
@@ -153,7 +163,7 @@ def _tick(units, orders, stats, damage, reach, n_agents, width, height, attack_x
           fired, new_x, new_y):
     """Advance one battle by one tick; returns the reward (damage to enemies + kill bonuses)."""
     n_units = units.shape[0]
-    _enemy_ai(units, orders, stats, damage, reach, n_agents, attack_x, attack_y)
+    _pick_targets(units, orders, stats, damage, reach, n_agents, attack_x, attack_y)
 
     # Slowest living fighter of each team: a healer without a target keeps pace with it.
     slowest_ally, slowest_enemy = np.inf, np.inf
@@ -173,9 +183,9 @@ def _tick(units, orders, stats, damage, reach, n_agents, width, height, attack_x
             continue
         order = orders[u, ORDER]
         goal_x, goal_y, stop_at = units[u, X], units[u, Y], 0.0
-        if order == ATTACK:
+        if order == ATTACK or (order == IDLE and orders[u, TARGET] >= 0):  # ordered, or engaged while idle
             t = orders[u, TARGET]
-            if units[t, HP] <= 0.0:  # target died: stand idle (no auto-acquire for agents)
+            if units[t, HP] <= 0.0:  # target died: idle (with auto_acquire it picks the next one itself)
                 orders[u, ORDER] = IDLE
                 orders[u, TARGET] = -1
                 continue
@@ -197,6 +207,8 @@ def _tick(units, orders, stats, damage, reach, n_agents, width, height, attack_x
         if step > 0.0:
             new_x[u] = units[u, X] + dx / d * step
             new_y[u] = units[u, Y] + dy / d * step
+        if order == MOVE and step >= d:  # arrived: idle from here on (the same as a finished move)
+            orders[u, ORDER] = IDLE
 
     # Hits and heals land.
     reward = 0.0

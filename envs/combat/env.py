@@ -45,7 +45,10 @@ class CombatEnv:
     ``invalid_action`` ("raise": an unavailable action is a ValueError naming the battle,
     agent and action; "stop": it becomes stop, or no-op for a dead agent, as SMAClite does),
     ``start_jitter`` (map units by which a team's start point is shifted at random, each unit
-    by a quarter of it, so that episodes differ), ``render_mode`` (None or "rgb_array").
+    by a quarter of it, so that episodes differ), ``render_mode`` (None or "rgb_array"),
+    ``auto_acquire`` (False, SMAClite's rule: an agent that stops, arrives or loses its target
+    stands idle until told otherwise; True, StarCraft II's: an idle agent attacks what comes
+    within its scan range, healers heal, as the built-in AI picks, and stays put otherwise).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1 / (core.TICK * core.TICKS_PER_STEP)}
@@ -63,6 +66,7 @@ class CombatEnv:
         start_jitter: float = 1.0,
         render_mode: str | None = None,
         autoreset: bool = True,
+        auto_acquire: bool = False,
     ) -> None:
         self.scenario: Scenario = get_scenario(scenario)
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
@@ -83,7 +87,7 @@ class CombatEnv:
         self.obs_last_action, self.obs_agent_id = bool(obs_last_action), bool(obs_agent_id)
         self.state_last_action = bool(state_last_action)
         self.invalid_action, self.start_jitter, self.render_mode = invalid_action, float(start_jitter), render_mode
-        self.autoreset = bool(autoreset)
+        self.autoreset, self.auto_acquire = bool(autoreset), bool(auto_acquire)
 
         self.unit_types = sc.ally_types + sc.enemy_types  # one per slot: agents first
         self.n_agents, self.n_enemies = sc.n_agents, sc.n_enemies
@@ -113,6 +117,7 @@ class CombatEnv:
             s[core.AIR], s[core.HEALER], s[core.HP_REGEN] = t.air, t.is_healer, t.hp_regen
             s[core.HEAL_RATE], s[core.HEAL_PER_ENERGY] = t.heal_rate, t.heal_per_energy
             s[core.ENERGY_MAX], s[core.ENERGY_REGEN], s[core.SCAN_RANGE] = t.energy_max, t.energy_regen, t.scan_range
+            s[core.AUTO_ACQUIRE] = self.auto_acquire and u < self.n_agents
         is_ally = np.arange(self.n_units) < self.n_agents
         self._damage = np.array([[a.damage_per_hit(b) if is_ally[u] != is_ally[v] else 0.0
                                   for v, b in enumerate(self.unit_types)] for u, a in enumerate(self.unit_types)])
