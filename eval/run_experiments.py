@@ -190,6 +190,10 @@ def run_grid(args: RunnerArgs) -> dict[str, list[str]]:
 
 
 def stop_on_signal(signum: int, frame: object) -> None:
+    # Only the first signal counts: a second one (Ctrl-C pressed twice, or `timeout` passing its
+    # own on) would otherwise cut short the wait for the stopping runs and leave them orphaned.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise KeyboardInterrupt
 
 

@@ -2,7 +2,10 @@
 
 import json
 import os
+import signal
+import subprocess
 import sys
+import time
 
 import pytest
 
@@ -13,15 +16,23 @@ from eval.runs import METHODS, find_runs
 # A stand-in for vbc.py: the same flags and run-folder layout, a metrics row every 100 steps, a
 # checkpoint file after each, and it dies at FAKE_DIE_AT="method:seed:step" to test resuming.
 FAKE_VBC = r'''
-import argparse, json, os, sys, time
+import argparse, json, os, signal, sys, time
 p = argparse.ArgumentParser()
 for flag in ("--env", "--exp-name", "--run-dir", "--resume", "--comm", "--mixer", "--eval-interval"):
     p.add_argument(flag)
 p.add_argument("--seed", type=int)
 p.add_argument("--total-timesteps", type=int)
 a = p.parse_args()
+
+
+def stop(signum, frame):  # takes FAKE_SECONDS_TO_STOP to stop, as a real run may
+    time.sleep(float(os.environ.get("FAKE_SECONDS_TO_STOP", "0")))
+    sys.exit(143)
+
+
+signal.signal(signal.SIGTERM, stop)
 with open(os.environ["FAKE_CALLS"], "a") as f:
-    f.write(json.dumps({"argv": sys.argv[1:], "threads": os.environ.get("OMP_NUM_THREADS")}) + "\n")
+    f.write(json.dumps({"argv": sys.argv[1:], "threads": os.environ.get("OMP_NUM_THREADS"), "pid": os.getpid()}) + "\n")
 if a.resume:
     path = os.path.dirname(a.resume)
     saved = json.load(open(os.path.join(path, "args.json")))
@@ -37,6 +48,7 @@ json.dump(saved, open(os.path.join(path, "args.json"), "w"))
 die = os.environ.get("FAKE_DIE_AT", "::").split(":")
 while step < a.total_timesteps:
     step += 100
+    time.sleep(float(os.environ.get("FAKE_SECONDS_PER_ROW", "0")))
     open(os.path.join(path, "metrics.csv"), "a").write(f"{step},0.5,0.1\n")
     open(os.path.join(path, "checkpoint.pt"), "w").write(str(step))
     if [saved["exp_name"], str(saved["seed"]), str(step)] == die:
@@ -135,3 +147,30 @@ def test_each_method_s_flags_name_their_runs_after_it():
     for method, flags in METHODS.items():
         comm, mixer = flags[flags.index("--comm") + 1], flags[flags.index("--mixer") + 1]
         assert vbc.method_name(comm, mixer) == method
+
+
+def test_a_second_signal_does_not_cut_the_runners_cleanup_short(fake, tmp_path, monkeypatch):
+    # `timeout -s INT` and `pkill -f` can both hit the runner, or Ctrl-C is pressed twice: the runs
+    # must still be stopped and waited for, not left running without the runner.
+    runner, _ = fake
+    monkeypatch.setenv("FAKE_SECONDS_PER_ROW", "0.5")
+    monkeypatch.setenv("FAKE_SECONDS_TO_STOP", "1")
+    args = runner(total_timesteps=100_000)
+    cli = [sys.executable, run_experiments.__file__, "--envs", "3m", "--methods", "vbc_vdn", "vdn", "--seeds", "1",
+           "--total-timesteps", "100000", "--run-dir", args.run_dir, "--poll-seconds", "0.05",
+           "--command", args.command]
+    grid = subprocess.Popen(cli, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    calls_file, started, deadline = os.environ["FAKE_CALLS"], [], time.time() + 60
+    while len(started) < 2 and time.time() < deadline:  # both runs going
+        time.sleep(0.05)
+        if os.path.exists(calls_file):
+            started = [json.loads(line) for line in open(calls_file).read().splitlines()]
+    assert len(started) == 2
+    grid.send_signal(signal.SIGINT)
+    time.sleep(0.3)  # the runs are still stopping
+    grid.send_signal(signal.SIGINT)
+    output, _ = grid.communicate(timeout=60)
+    assert "interrupted: the runs keep their checkpoints" in output and "Traceback" not in output
+    for run in started:
+        with pytest.raises(ProcessLookupError):
+            os.kill(run["pid"], 0)  # gone, not orphaned
