@@ -16,7 +16,8 @@ Read top to bottom:
 4. Who talks to whom: full communication, none, SchedNet's top-k, and VBC's Algorithm 1
    (an agent unsure of its local decision asks; agents whose message varies enough reply).
 5. The episode replay buffer, which stores only the steps that happened.
-6. The loss: double-Q TD error of Q_tot plus lambda times the variance of every message.
+6. The loss: double-Q TD error of Q_tot plus lambda times the variance of every message (the
+   paper's target is a plain max over the target network; double Q is the authors' code).
 7. Acting (training: full communication, epsilon-greedy), greedy evaluation through the
    communication counter (which measures beta), logging, checkpoints, the training loop.
 """
