@@ -11,28 +11,38 @@ The interface (see ``envs.combat.CombatEnv`` for the full contract)::
 from __future__ import annotations
 
 import importlib
+import inspect
 from typing import Any
 
 from envs.combat import ALIASES, SCENARIOS, CombatEnv
 from envs.signal import SignalEnv
 
-OTHER_ENVS = {"signal": SignalEnv}  # tiny envs of this project's own, for tests and teaching
 
-
-def _navigation(**kwargs: Any) -> Any:
+def _navigation_env() -> type:
     from envs.navigation import NavigationEnv  # imported on demand: mpe2 loads pygame
 
-    return NavigationEnv(**kwargs)
+    return NavigationEnv
 
 
-def _predator_prey(**kwargs: Any) -> Any:
+def _predator_prey_env() -> type:
     from envs.predator_prey import PredatorPreyEnv
 
-    return PredatorPreyEnv(**kwargs)
+    return PredatorPreyEnv
 
 
-OTHER_ENVS["navigation"] = _navigation
-OTHER_ENVS["predator_prey"] = _predator_prey
+# The other envs by name, each as a function that returns its class (imported when first made).
+OTHER_ENVS = {"signal": lambda: SignalEnv,  # a tiny env of this project's own, for tests and teaching
+              "navigation": _navigation_env, "predator_prey": _predator_prey_env}
+
+
+def check_options(env_name: str, env_class: type, options: dict[str, Any]) -> None:
+    """A ValueError that names the options ``env_class`` takes, if ``options`` has another."""
+    parameters = inspect.signature(env_class).parameters
+    allowed = [n for n in parameters if n not in ("scenario", "num_envs", "seed")]
+    unknown = [k for k in options if k not in allowed]
+    if unknown:
+        raise ValueError(f"unknown option {', '.join(map(repr, unknown))} for env {env_name!r}; "
+                         f"its options: {', '.join(allowed)}")
 
 
 def names() -> list[str]:
@@ -60,7 +70,10 @@ def make(name: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -
     if ":" in name:
         return make_from_factory(name, num_envs, seed, **kwargs)
     if name in OTHER_ENVS:
-        return OTHER_ENVS[name](num_envs=num_envs, seed=seed, **kwargs)
+        env_class = OTHER_ENVS[name]()
+        check_options(name, env_class, kwargs)
+        return env_class(num_envs=num_envs, seed=seed, **kwargs)
+    check_options(name, CombatEnv, kwargs)
     return CombatEnv(name, num_envs=num_envs, seed=seed, **kwargs)
 
 

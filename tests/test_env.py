@@ -131,6 +131,15 @@ def test_unknown_scenario_lists_the_known_ones():
         envs.make("no_such_env")
 
 
+@pytest.mark.parametrize("name, option, known", [
+    ("3m", "auto_aquire", "auto_acquire"), ("signal", "n_agent", "n_agents"), ("navigation", "agents", "n_agents"),
+    ("predator_prey", "teams", "opponent")])
+def test_a_misspelt_env_option_is_a_clear_error_that_lists_the_options(name, option, known):
+    # (--env-kwargs reaches make: a typo must not be a TypeError from deep inside)
+    with pytest.raises(ValueError, match=rf"unknown option '{option}' for env '{name}'; its options: .*{known}"):
+        envs.make(name, num_envs=1, seed=0, **{option: 1})
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"num_envs": 0}, "num_envs must be a positive integer"),
     ({"episode_limit": 0}, "episode_limit must be a positive integer"),
