@@ -108,6 +108,15 @@ def test_state_features_and_order():
     assert [np.flatnonzero(row).tolist() for row in last] == [[6], [1], [4]]
 
 
+def test_an_episode_starts_with_no_last_actions_as_in_smac():
+    env = CombatEnv("3m", num_envs=2, seed=0, obs_last_action=True)
+    obs, state, _ = env.reset(seed=0)
+    last_block = state[:, -env.n_agents * env.n_actions:]
+    assert not last_block.any()  # SMAC's reset: all zeros, not "no-op"
+    _, state, _, _, _, _ = env.step(np.full((2, env.n_agents), core.STOP))
+    assert (state[:, -env.n_agents * env.n_actions:].reshape(2, env.n_agents, -1).argmax(-1) == core.STOP).all()
+
+
 def test_type_bits_follow_smac():
     env = CombatEnv("2s3z", num_envs=1, seed=0)
     # Types in alphabetical order: stalker, zealot. Own features: hp, shield, type.

@@ -449,7 +449,7 @@ def _observe_battle(units, stats, unit_type_id, last_actions, e, n_agents, n_act
             if n_type_bits:
                 o[b + unit_type_id[j]] = 1.0
                 b += n_type_bits
-            if obs_last_action:
+            if obs_last_action and last_actions[e, j] >= 0:  # (-1: no action yet, all zeros as in SMAC)
                 o[b + last_actions[e, j]] = 1.0
         b = own_base
         o[b] = un[i, HP] / stats[i, HP_MAX]
@@ -492,7 +492,8 @@ def _observe_battle(units, stats, unit_type_id, last_actions, e, n_agents, n_act
     if state_last_action:
         b = n_agents * ally_state_feats + n_enemies * enemy_state_feats
         for i in range(n_agents):
-            s[b + i * n_actions + last_actions[e, i]] = 1.0
+            if last_actions[e, i] >= 0:
+                s[b + i * n_actions + last_actions[e, i]] = 1.0
 
 
 @njit(cache=True, parallel=True)

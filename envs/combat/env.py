@@ -134,7 +134,7 @@ class CombatEnv:
         self.units = np.zeros((E, self.n_units, core.N_UNIT_FIELDS))
         self.orders = np.full((E, self.n_units, core.N_ORDER_FIELDS), -1, dtype=np.int64)
         self.steps = np.zeros(E, dtype=np.int64)
-        self.last_actions = np.zeros((E, self.n_agents), dtype=np.int64)
+        self.last_actions = np.full((E, self.n_agents), -1, dtype=np.int64)  # -1: none yet (zero one-hots)
         self._obs = np.zeros((E, self.n_agents, self.obs_dim), dtype=np.float32)
         self._state = np.zeros((E, self.state_dim), dtype=np.float32)
         self._avail = np.zeros((E, self.n_agents, self.n_actions), dtype=bool)
@@ -239,7 +239,7 @@ class CombatEnv:
         self.orders[env_ids] = -1
         self.orders[env_ids, :, core.ORDER] = core.IDLE
         self.steps[env_ids] = 0
-        self.last_actions[env_ids] = 0
+        self.last_actions[env_ids] = -1  # SMAC starts an episode with all-zero last actions
         self._finished[env_ids] = False
         self._observe(env_ids.astype(np.int64))
         self.reset_count += n
