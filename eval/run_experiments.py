@@ -33,7 +33,7 @@ sys.path.insert(0, REPO)
 
 import envs  # noqa: E402
 import vbc  # noqa: E402
-from eval.runs import METHODS, find_runs  # noqa: E402
+from eval.runs import METHODS, env_key, find_runs  # noqa: E402
 
 
 @dataclass
@@ -74,6 +74,11 @@ class Job:
     seed: int
     status: str  # "done", "resume" or "new"
     argv: list[str]
+    run_env: str  # the env as its runs name it: with --env-kwargs, e.g. '6z_vs_24zerg{"auto_acquire": true}'
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        return self.run_env, self.method, self.seed
 
     @property
     def name(self) -> str:
@@ -93,27 +98,40 @@ def validate(args: RunnerArgs) -> None:
         raise ValueError("the grid is empty: give at least one --envs and one --methods")
 
 
+def given_env_kwargs(vbc_args: str) -> str | None:
+    """The --env-kwargs in --vbc-args, if any: runs with other env options are other runs."""
+    flags = shlex.split(vbc_args)
+    for i, flag in enumerate(flags):
+        if flag.startswith("--env-kwargs="):
+            return flag.split("=", 1)[1]
+        if flag == "--env-kwargs" and i + 1 < len(flags):
+            return flags[i + 1]
+    return None
+
+
 def plan(args: RunnerArgs) -> list[Job]:
     """What each run of the grid needs, judged from the run folders already in --run-dir."""
     validate(args)
     base = shlex.split(args.command) if args.command else [sys.executable, os.path.join(REPO, "vbc.py")]
     existing = {run.key: run for run in find_runs(args.run_dir)}
+    env_kwargs = given_env_kwargs(args.vbc_args)
     jobs = []
     for env in args.envs:
         canonical = envs.canonical_name(env)
+        run_env = env_key(canonical, env_kwargs)
         for method in args.methods:
             for seed in range(args.first_seed, args.first_seed + args.seeds):
-                run = existing.get((canonical, method, seed))
+                run = existing.get((run_env, method, seed))
                 total = ["--total-timesteps", str(args.total_timesteps)]
                 if run is not None and run.env_steps >= args.total_timesteps:
-                    jobs.append(Job(canonical, method, seed, "done", []))
+                    jobs.append(Job(canonical, method, seed, "done", [], run_env))
                 elif run is not None and run.file("checkpoint.pt"):
                     jobs.append(Job(canonical, method, seed, "resume", base + ["--resume", run.file("checkpoint.pt")]
-                                    + total))
+                                    + total, run_env))
                 else:
                     argv = base + ["--env", env, "--exp-name", method, "--seed", str(seed), "--run-dir", args.run_dir,
                                    *METHODS[method], *total, *shlex.split(args.vbc_args)]
-                    jobs.append(Job(canonical, method, seed, "new", argv))
+                    jobs.append(Job(canonical, method, seed, "new", argv, run_env))
     return jobs
 
 
@@ -126,7 +144,7 @@ def child_environment(threads: int) -> dict[str, str]:
 
 
 def steps_reached(args: RunnerArgs, jobs: list[Job]) -> int:
-    wanted = {(j.env, j.method, j.seed) for j in jobs}
+    wanted = {j.key for j in jobs}
     return sum(min(run.env_steps, args.total_timesteps) for run in find_runs(args.run_dir) if run.key in wanted)
 
 

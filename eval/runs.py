@@ -74,6 +74,14 @@ def read_metrics(path: str) -> dict[str, np.ndarray]:
     return {name: table[:, i] for i, name in enumerate(header)}
 
 
+def env_key(env: str, env_kwargs: str | None) -> str:
+    """How runs name their env: the env, plus its options where it has any (e.g. predator_prey's
+    prey team, or auto_acquire battles, are experiments of their own)."""
+    if env_kwargs in ("{}", "", None):
+        return env
+    return f"{env}{json.dumps(json.loads(env_kwargs), sort_keys=True)}"
+
+
 def read_run(path: str) -> Run | None:
     """The run in folder ``path``, or None when it is not a vbc.py run folder."""
     args_path, metrics_path = os.path.join(path, "args.json"), os.path.join(path, "metrics.csv")
@@ -89,9 +97,7 @@ def read_run(path: str) -> Run | None:
         env = envs.canonical_name(args["env"])
     except ValueError:
         env = args["env"]
-    kwargs = args.get("env_kwargs", "{}")
-    if kwargs not in ("{}", "", None):  # e.g. predator_prey's prey team is its own experiment
-        env = f"{env}{json.dumps(json.loads(kwargs), sort_keys=True)}"
+    env = env_key(env, args.get("env_kwargs"))
     return Run(path=path, env=env, method=args.get("exp_name") or "unnamed", seed=int(args["seed"]), args=args,
                metrics=metrics)
 

@@ -18,7 +18,7 @@ from eval.runs import METHODS, find_runs
 FAKE_VBC = r'''
 import argparse, json, os, signal, sys, time
 p = argparse.ArgumentParser()
-for flag in ("--env", "--exp-name", "--run-dir", "--resume", "--comm", "--mixer", "--eval-interval"):
+for flag in ("--env", "--exp-name", "--run-dir", "--resume", "--comm", "--mixer", "--eval-interval", "--env-kwargs"):
     p.add_argument(flag)
 p.add_argument("--seed", type=int)
 p.add_argument("--total-timesteps", type=int)
@@ -38,8 +38,8 @@ if a.resume:
     saved = json.load(open(os.path.join(path, "args.json")))
     step = int(open(a.resume).read())
 else:
-    saved = {"env": a.env, "exp_name": a.exp_name, "seed": a.seed, "env_kwargs": "{}", "comm": a.comm,
-             "mixer": a.mixer}
+    saved = {"env": a.env, "exp_name": a.exp_name, "seed": a.seed, "env_kwargs": a.env_kwargs or "{}",
+             "comm": a.comm, "mixer": a.mixer}
     path = os.path.join(a.run_dir, f"{a.env}__{a.exp_name}__{a.seed}__{time.time_ns()}")
     os.makedirs(path)
     open(os.path.join(path, "metrics.csv"), "w").write("env_steps,win_rate,beta\n")
@@ -121,6 +121,20 @@ def test_extra_vbc_flags_reach_new_runs(fake):
     run_experiments.run_grid(runner(methods=("fc",), seeds=1, vbc_args="--eval-interval 100"))
     (call,) = calls()
     assert call["argv"][-2:] == ["--eval-interval", "100"]
+
+
+def test_runs_with_env_options_are_found_again_and_kept_apart(fake):
+    runner, calls = fake
+    options = """--env-kwargs='{"auto_acquire": true}'"""
+    assert not run_experiments.run_grid(runner(vbc_args=options, seeds=1))["failed"]
+    calls()
+    # The same grid again: done, not started over; without the option: another experiment.
+    assert {j.status for j in run_experiments.plan(runner(vbc_args=options, seeds=1))} == {"done"}
+    assert {j.status for j in run_experiments.plan(runner(seeds=1))} == {"new"}
+    assert {j.status for j in run_experiments.plan(runner(vbc_args=options, seeds=1, total_timesteps=500))} == \
+        {"resume"}
+    assert run_experiments.steps_reached(runner(vbc_args=options, seeds=1),
+                                         run_experiments.plan(runner(vbc_args=options, seeds=1))) == 2 * 300
 
 
 @pytest.mark.parametrize("overrides, message", [
