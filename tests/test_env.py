@@ -1,11 +1,17 @@
 """The batched-env contract: seeding, auto-reset, collect-then-reset, drivers, bad input."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
 import envs
 from envs.combat import SCENARIOS, CombatEnv, core
 from envs.combat import env as combat_env
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def random_actions(rng: np.random.Generator, avail: np.ndarray) -> np.ndarray:
@@ -172,3 +178,15 @@ def test_unknown_unit_figure_is_refused():
     env = CombatEnv("3m", num_envs=1)
     with pytest.raises(ValueError, match="unknown unit figure 'armour'; known: x, y, hp"):
         env.set_unit(0, 0, armour=3)
+
+
+def test_omp_num_threads_holds_for_torch_after_many_battles_step():
+    # numba's omp layer sets the thread count that torch reads at every parallel call; with
+    # OMP_NUM_THREADS=1, two runs on two cores must stay at one thread each (run in a fresh
+    # process: the count is read when envs.combat is imported).
+    script = ("import numpy as np, torch, envs; env = envs.make('3m', num_envs=64, seed=0); "
+              "_, _, avail = env.reset(); env.step(np.where(avail[..., 1], 1, 0)); print(torch.get_num_threads())")
+    environment = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+    environment.update(OMP_NUM_THREADS="1", PYTHONPATH=REPO + os.pathsep + environment.get("PYTHONPATH", ""))
+    out = subprocess.run([sys.executable, "-c", script], env=environment, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "1"

@@ -27,8 +27,19 @@ One agent step is ``TICKS_PER_STEP`` ticks of ``TICK`` seconds. Each tick, in or
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit, prange
+import os
+
+# numba's omp threading layer, when it starts its threads, sets the OpenMP thread count that torch
+# reads too to numba's own (every core by default): OMP_NUM_THREADS=1, one thread for each of two
+# runs on two cores, would stop holding for the learner, whose threads then spin against the other
+# run's (gradient steps 50x slower). So numba starts as many threads as OMP_NUM_THREADS asks for,
+# unless NUMBA_NUM_THREADS says otherwise (read when numba is first imported: here, usually).
+_omp_threads = os.environ.get("OMP_NUM_THREADS", "")
+if _omp_threads.isdigit() and int(_omp_threads) > 0 and "NUMBA_NUM_THREADS" not in os.environ:
+    os.environ["NUMBA_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"]
+
+import numpy as np  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 TICK = 1.0 / 16.0  # seconds per game tick (SMAClite's 16 ticks per second)
 TICKS_PER_STEP = 8  # ticks per agent step (SMAC's step_mul = 8)
