@@ -46,7 +46,9 @@ from tqdm import tqdm
 import envs
 from wrappers.comm_counter import CommCounter
 
-CHECKPOINT_FORMAT = 1
+# 2 since combat battles default to StarCraft II's idle rule (auto_acquire); format-1 runs ran
+# under SMAClite's and keep it when loaded (upgrade_checkpoint).
+CHECKPOINT_FORMAT = 2
 
 
 @dataclass
@@ -685,8 +687,20 @@ def load_checkpoint(path: str) -> dict:
     except Exception as error:  # torch raises many kinds for a damaged file
         raise ValueError(f"checkpoint {path!r} is corrupt or not a vbc.py checkpoint "
                          f"({type(error).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"checkpoint {path!r} is not a vbc.py checkpoint of format {CHECKPOINT_FORMAT}")
+    if not isinstance(payload, dict) or payload.get("format") not in (1, CHECKPOINT_FORMAT):
+        raise ValueError(f"checkpoint {path!r} is not a vbc.py checkpoint of format 1 or {CHECKPOINT_FORMAT}")
+    return upgrade_checkpoint(payload)
+
+
+def upgrade_checkpoint(payload: dict) -> dict:
+    """A format-1 payload as format 2: a combat run then had idle agents stand (SMAClite's rule),
+    the default since is StarCraft II's, so its settings now say auto_acquire false explicitly."""
+    if payload["format"] == 1:
+        env_kwargs = parse_env_kwargs(payload["args"]["env_kwargs"])
+        if payload["env"] in envs.combat_names():
+            env_kwargs.setdefault("auto_acquire", False)
+        payload["args"] = {**payload["args"], "env_kwargs": json.dumps(env_kwargs)}
+        payload["format"] = CHECKPOINT_FORMAT
     return payload
 
 

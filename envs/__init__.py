@@ -35,6 +35,20 @@ OTHER_ENVS = {"signal": lambda: SignalEnv,  # a tiny env of this project's own, 
               "navigation": _navigation_env, "predator_prey": _predator_prey_env}
 
 
+def env_class(name: str) -> type:
+    """The class ``make`` builds for ``name`` (a known env, not a factory)."""
+    canonical = canonical_name(name)
+    return OTHER_ENVS[canonical]() if canonical in OTHER_ENVS else CombatEnv
+
+
+def default_options(name: str) -> dict[str, Any]:
+    """The options ``make(name)`` takes and their defaults ({} for a user's factory)."""
+    if ":" in name:
+        return {}
+    parameters = inspect.signature(env_class(name)).parameters
+    return {n: p.default for n, p in parameters.items() if n not in ("scenario", "num_envs", "seed")}
+
+
 def check_options(env_name: str, env_class: type, options: dict[str, Any]) -> None:
     """A ValueError that names the options ``env_class`` takes, if ``options`` has another."""
     parameters = inspect.signature(env_class).parameters
@@ -69,12 +83,11 @@ def make(name: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -
     canonical_name(name)
     if ":" in name:
         return make_from_factory(name, num_envs, seed, **kwargs)
-    if name in OTHER_ENVS:
-        env_class = OTHER_ENVS[name]()
-        check_options(name, env_class, kwargs)
-        return env_class(num_envs=num_envs, seed=seed, **kwargs)
-    check_options(name, CombatEnv, kwargs)
-    return CombatEnv(name, num_envs=num_envs, seed=seed, **kwargs)
+    cls = env_class(name)
+    check_options(name, cls, kwargs)
+    if cls is CombatEnv:
+        return CombatEnv(name, num_envs=num_envs, seed=seed, **kwargs)
+    return cls(num_envs=num_envs, seed=seed, **kwargs)
 
 
 def make_from_factory(spec: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -> Any:

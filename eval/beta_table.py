@@ -19,7 +19,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import find_runs, label, summarize, write_rows  # noqa: E402
+from eval.runs import find_runs, label, scenario_of, summarize, write_rows  # noqa: E402
 
 # The paper's Table 2 (beta at the end of training in StarCraft II), as fractions.
 PAPER_BETA: dict[str, dict[str, float]] = {
@@ -55,7 +55,7 @@ def table(args: TableArgs) -> list[dict]:
         raise ValueError(f"no run folders found in {', '.join(args.runs)}")
     rows = summarize(runs, ("win_rate", "beta"), args.last, args.envs)
     for row in rows:
-        row["paper_beta"] = PAPER_BETA.get(row["env"], {}).get(row["method"], float("nan"))
+        row["paper_beta"] = PAPER_BETA.get(scenario_of(row["env"]), {}).get(row["method"], float("nan"))
     return rows
 
 

@@ -75,11 +75,21 @@ def read_metrics(path: str) -> dict[str, np.ndarray]:
 
 
 def env_key(env: str, env_kwargs: str | None) -> str:
-    """How runs name their env: the env, plus its options where it has any (e.g. predator_prey's
-    prey team, or auto_acquire battles, are experiments of their own)."""
-    if env_kwargs in ("{}", "", None):
-        return env
-    return f"{env}{json.dumps(json.loads(env_kwargs), sort_keys=True)}"
+    """How runs name their env: the env, plus the options it ran with that differ from the env's
+    defaults, e.g. ``2s3z[auto_acquire=false]`` (a battle under SMAClite's idle rule) or
+    ``predator_prey[team="prey"]``: such runs are experiments of their own."""
+    options = json.loads(env_kwargs) if env_kwargs else {}
+    try:
+        defaults = envs.default_options(env)
+    except ValueError:  # an env this checkout does not know: every option counts
+        defaults = {}
+    changed = [f"{k}={json.dumps(v)}" for k, v in sorted(options.items()) if k not in defaults or defaults[k] != v]
+    return f"{env}[{','.join(changed)}]" if changed else env
+
+
+def scenario_of(key: str) -> str:
+    """The env of an ``env_key``, without its options."""
+    return key.split("[", 1)[0]
 
 
 def read_run(path: str) -> Run | None:
@@ -122,7 +132,7 @@ def find_runs(roots: list[str] | tuple[str, ...] | str) -> list[Run]:
 def run_path(roots: list[str] | tuple[str, ...] | str, env: str, method: str, seed: int) -> str:
     """The folder of run (env, method, seed) under ``roots``, the one ``find_runs`` keeps (the
     most advanced restart); ValueError naming what was found when there is none."""
-    canonical = envs.canonical_name(env)
+    canonical = envs.canonical_name(scenario_of(env)) + env[len(scenario_of(env)):]
     runs = find_runs(roots)
     for run in runs:
         if run.key == (canonical, method, seed):

@@ -39,8 +39,8 @@ class ScriptedArgs:
     """combat scenarios to play"""
     team: Literal["attack_nearest", "stop"] = "attack_nearest"
     """the scripted team: attack the nearest enemy (envs.combat.scripted), or stop every step"""
-    auto_acquire: bool = False
-    """idle agents attack what comes near (StarCraft II's rule; the simulator's auto_acquire option)"""
+    auto_acquire: bool = True
+    """idle agents attack what comes near (StarCraft II's rule, the default); off: they stand (SMAClite's)"""
     episodes: int = 256
     """battles per scenario (played at once, one batch)"""
     seed: int = 12345
@@ -50,7 +50,7 @@ class ScriptedArgs:
 
 
 def play(scenario: str, episodes: int, seed: int, team: str = "attack_nearest",
-         auto_acquire: bool = False) -> dict[str, float]:
+         auto_acquire: bool = True) -> dict[str, float]:
     """The first battle of each of ``episodes`` parallel battles, played by the scripted team."""
     env = envs.make(scenario, num_envs=episodes, seed=seed, auto_acquire=auto_acquire)
     _, _, avail = env.reset(seed=seed)
@@ -74,10 +74,11 @@ def play(scenario: str, episodes: int, seed: int, team: str = "attack_nearest",
             "allies_lost": float(lost.mean()), "allies": env.n_agents, "episode_length": float(length.mean())}
 
 
-def markdown(rows: list[dict], episodes: int, team: str = "attack_nearest", auto_acquire: bool = False) -> str:
+def markdown(rows: list[dict], episodes: int, team: str = "attack_nearest", auto_acquire: bool = True) -> str:
     who = "Scripted attack-nearest team" if team == "attack_nearest" else "A team that only stops"
-    flags = (" --team stop" if team == "stop" else "") + (" --auto-acquire" if auto_acquire else "")
-    rule = ", idle agents fighting what comes near (auto_acquire)" if auto_acquire else ""
+    flags = (" --team stop" if team == "stop" else "") + ("" if auto_acquire else " --no-auto-acquire")
+    rule = (", idle agents fighting what comes near (StarCraft II's rule)" if auto_acquire
+            else ", idle agents standing (SMAClite's rule)")
     lines = [f"{who}{rule}, {episodes} battles per scenario (`eval/scripted_battles.py{flags}`).", "",
              "| scenario | win rate | return | enemies killed | allies lost | episode length |",
              "|---|---|---|---|---|---|"]

@@ -137,6 +137,18 @@ def test_curves_of_a_missing_metric_or_env_are_clear_errors(grid, tmp_path):
         plot_curves.curves(plot_curves.CurveArgs(runs=(str(grid),), envs=("MMM",)))
 
 
+def test_runs_with_other_env_options_are_named_apart_and_found_by_that_name(tmp_path):
+    smaclite = json.dumps({"auto_acquire": False})
+    make_run(tmp_path, "3s_vs_4z", "vbc_vdn", 1, [0, 100], {"beta": [0.5, 0.25]}, stamp=1, env_kwargs=smaclite)
+    make_run(tmp_path, "3s_vs_4z", "vbc_vdn", 1, [0], {"beta": [0.5]}, stamp=2,
+             env_kwargs=json.dumps({"auto_acquire": True}))  # the default: the same as no option
+    assert sorted(r.env for r in find_runs(str(tmp_path))) == ["3s_vs_4z", "3s_vs_4z[auto_acquire=false]"]
+    assert run_path(str(tmp_path), "3s_vs_4z[auto_acquire=false]", "vbc_vdn", 1).endswith("__1")
+    assert run_path(str(tmp_path), "3s_vs_4z", "vbc_vdn", 1).endswith("__2")
+    rows = beta_table.table(beta_table.TableArgs(runs=(str(tmp_path),), last=1, envs=("3s_vs_4z[auto_acquire=false]",)))
+    assert [(r["beta"], r["paper_beta"]) for r in rows] == [(0.25, 0.0507)]  # still the paper's 3s_vs_4z figure
+
+
 def test_beta_table_has_our_end_of_training_values_beside_the_papers(grid):
     rows = beta_table.table(beta_table.TableArgs(runs=(str(grid),), last=1, envs=("3s_vs_4z",)))
     found = {r["method"]: r for r in rows}

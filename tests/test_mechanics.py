@@ -1,7 +1,9 @@
 """Battle mechanics, checked on hand-built situations.
 
 Each test builds a one-battle env, removes the units it does not need (hp 0), puts the rest
-where it wants them with ``set_unit`` and steps. One agent step is 8 ticks of 1/16 s.
+where it wants them with ``set_unit`` and steps. One agent step is 8 ticks of 1/16 s. Agents
+act only on orders here (auto_acquire off, SMAClite's rule) so that each test sees one mechanic;
+the tests of auto_acquire turn StarCraft II's rule, the default, back on.
 """
 
 import numpy as np
@@ -15,9 +17,9 @@ STOP, NO_OP, MOVE_EAST = core.STOP, core.NO_OP, core.MOVE_EAST
 FAR = (30.0, 30.0)  # a corner far from the action at (4, 4)
 
 
-def battle(scenario: str, keep: list[int], **kwargs) -> CombatEnv:
+def battle(scenario: str, keep: list[int], auto_acquire: bool = False, **kwargs) -> CombatEnv:
     """A one-battle env in which only the unit slots in ``keep`` are alive."""
-    env = CombatEnv(scenario, num_envs=1, seed=0, start_jitter=0.0, **kwargs)
+    env = CombatEnv(scenario, num_envs=1, seed=0, start_jitter=0.0, auto_acquire=auto_acquire, **kwargs)
     for u in range(env.n_units):
         if u not in keep:
             env.set_unit(0, u, hp=0.0, shield=0.0)
@@ -151,7 +153,7 @@ def mmm_slots(env: CombatEnv) -> tuple[int, list[int]]:
 
 
 def test_medivac_restores_hp_and_spends_energy():
-    env = CombatEnv("MMM", num_envs=1, seed=0, start_jitter=0.0)
+    env = CombatEnv("MMM", num_envs=1, seed=0, start_jitter=0.0, auto_acquire=False)
     medivac, marines = mmm_slots(env)
     patient = marines[0]
     enemy = env.n_agents  # keep one enemy fighter, far away, so the battle goes on

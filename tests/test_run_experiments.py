@@ -125,12 +125,16 @@ def test_extra_vbc_flags_reach_new_runs(fake):
 
 def test_runs_with_env_options_are_found_again_and_kept_apart(fake):
     runner, calls = fake
-    options = """--env-kwargs='{"auto_acquire": true}'"""
+    options = """--env-kwargs='{"auto_acquire": false}'"""
     assert not run_experiments.run_grid(runner(vbc_args=options, seeds=1))["failed"]
     calls()
-    # The same grid again: done, not started over; without the option: another experiment.
+    # The same grid again: done, not started over; without the option: another experiment, which
+    # the option at its default value names too.
     assert {j.status for j in run_experiments.plan(runner(vbc_args=options, seeds=1))} == {"done"}
     assert {j.status for j in run_experiments.plan(runner(seeds=1))} == {"new"}
+    at_default = """--env-kwargs='{"auto_acquire": true}'"""
+    assert [j.run_env for j in run_experiments.plan(runner(vbc_args=at_default, seeds=1))] == \
+        [j.run_env for j in run_experiments.plan(runner(seeds=1))]
     assert {j.status for j in run_experiments.plan(runner(vbc_args=options, seeds=1, total_timesteps=500))} == \
         {"resume"}
     assert run_experiments.steps_reached(runner(vbc_args=options, seeds=1),

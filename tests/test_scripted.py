@@ -77,8 +77,9 @@ def test_the_reference_figures_say_what_each_map_asks():
 
 
 def test_a_team_that_only_stops_wins_only_where_idle_agents_fight_back():
-    idle = play("6z_vs_24zerg", episodes=64, seed=0, team="stop")
-    fights_back = play("6z_vs_24zerg", episodes=64, seed=0, team="stop", auto_acquire=True)
+    idle = play("6z_vs_24zerg", episodes=64, seed=0, team="stop", auto_acquire=False)
+    fights_back = play("6z_vs_24zerg", episodes=64, seed=0, team="stop")  # the default: StarCraft II's rule
     assert idle["return"] == 0.0 and idle["enemies_killed"] == 0.0  # SMAClite's rule: stopped units do nothing
     assert fights_back["win_rate"] > 0.1 and fights_back["enemies_killed"] > 15  # SC2's: the zealots hold and fight
-    assert "only stops, idle agents fighting" in markdown([fights_back], 64, team="stop", auto_acquire=True)
+    assert "only stops, idle agents fighting" in markdown([fights_back], 64, team="stop")
+    assert "--no-auto-acquire" in markdown([idle], 64, team="stop", auto_acquire=False)

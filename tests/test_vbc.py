@@ -373,6 +373,24 @@ def test_resume_drops_the_row_of_an_evaluation_whose_checkpoint_was_not_saved(tm
     assert logged == [(int(r["env_steps"]), pytest.approx(float(r["win_rate"]))) for r in rows]
 
 
+def test_a_run_saved_before_the_idle_rule_changed_keeps_smaclites_rule(tmp_path):
+    run_dir = short_run(tmp_path, total_timesteps=200)
+    checkpoint = os.path.join(run_dir, "checkpoint.pt")
+    payload = torch.load(checkpoint, weights_only=False)
+    torch.save({**payload, "format": 1, "args": {**payload["args"], "env_kwargs": "{}"}}, checkpoint)
+    # Format 1: combat battles then defaulted to standing idle agents; the run goes on under that rule.
+    assert json.loads(vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"]) == {"auto_acquire": False}
+    vbc.train(args(resume=checkpoint, total_timesteps=400))
+    assert json.loads(json.load(open(os.path.join(run_dir, "args.json")))["env_kwargs"]) == {"auto_acquire": False}
+    assert vbc.load_checkpoint(checkpoint)["format"] == vbc.CHECKPOINT_FORMAT
+    signal = {**payload, "env": "signal", "format": 1, "args": {**payload["args"], "env": "signal"}}
+    torch.save(signal, checkpoint)  # not a battle: nothing to keep
+    assert vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"] == "{}"
+    torch.save({**payload, "format": 99}, checkpoint)
+    with pytest.raises(ValueError, match="is not a vbc.py checkpoint of format 1 or 2"):
+        vbc.load_checkpoint(checkpoint)
+
+
 def test_bad_checkpoints_are_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         vbc.load_checkpoint(str(tmp_path / "nope.pt"))

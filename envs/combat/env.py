@@ -46,9 +46,11 @@ class CombatEnv:
     agent and action; "stop": it becomes stop, or no-op for a dead agent, as SMAClite does),
     ``start_jitter`` (map units by which a team's start point is shifted at random, each unit
     by a quarter of it, so that episodes differ), ``render_mode`` (None or "rgb_array"),
-    ``auto_acquire`` (False, SMAClite's rule: an agent that stops, arrives or loses its target
-    stands idle until told otherwise; True, StarCraft II's: an idle agent attacks what comes
-    within its scan range, healers heal, as the built-in AI picks, and stays put otherwise).
+    ``auto_acquire`` (True, StarCraft II's rule: an idle agent, one that stopped, arrived or lost
+    its target, attacks what comes within its scan range or attacks it, healers heal, chosen as
+    the built-in AI chooses, and stays put otherwise; False, SMAClite's: it stands idle until told
+    otherwise. Runs saved before this default changed ran with False and keep it: vbc.py's
+    checkpoint format 1).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1 / (core.TICK * core.TICKS_PER_STEP)}
@@ -66,7 +68,7 @@ class CombatEnv:
         start_jitter: float = 1.0,
         render_mode: str | None = None,
         autoreset: bool = True,
-        auto_acquire: bool = False,
+        auto_acquire: bool = True,
     ) -> None:
         self.scenario: Scenario = get_scenario(scenario)
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
