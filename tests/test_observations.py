@@ -98,7 +98,9 @@ def test_state_features_and_order():
     np.testing.assert_allclose(state[0:5], [agent0[core.HP] / 80, cooldown, (agent0[core.X] - 16) / w,
                                             (agent0[core.Y] - 16) / h, agent0[core.SHIELD] / 80], rtol=1e-5)
     ally1_shield = env.units[0, 1, core.SHIELD] / 80  # the zealot next to it has struck
-    np.testing.assert_allclose(state[5:10], [0.5, 0, (13 - 16) / w, (10 - 16) / h, ally1_shield], rtol=1e-5, atol=1e-7)
+    ally1_cooldown = env.units[0, 1, core.COOLDOWN] / 1.34  # ... and it struck back (stopped units fight)
+    np.testing.assert_allclose(state[5:10], [0.5, ally1_cooldown, (13 - 16) / w, (10 - 16) / h, ally1_shield],
+                               rtol=1e-5, atol=1e-7)
     # Enemies: hp, x, y, shield (4 each), starting at 3 * 5.
     zealot = env.units[0, 3]
     np.testing.assert_allclose(state[15:19], [zealot[core.HP] / 100, (zealot[core.X] - 16) / w,
