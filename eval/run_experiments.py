@@ -74,7 +74,7 @@ class Job:
     seed: int
     status: str  # "done", "resume" or "new"
     argv: list[str]
-    run_env: str  # the env as its runs name it: with --env-kwargs, e.g. '6z_vs_24zerg{"auto_acquire": true}'
+    run_env: str  # the env as its runs name it (eval.runs.env_key): e.g. '2s3z[auto_acquire=false]'
 
     @property
     def key(self) -> tuple[str, str, int]:

@@ -2,15 +2,16 @@
 
     python eval/scripted_battles.py                          # the paper's six maps and 3m
     python eval/scripted_battles.py --envs 3s5z --episodes 512 --out results/scripted_battles
-    python eval/scripted_battles.py --team stop --auto-acquire   # what standing still wins with SC2's idle rule
+    python eval/scripted_battles.py --team stop --no-auto-acquire   # standing still under SMAClite's idle rule
 
 The team plays ``envs.combat.scripted.attack_nearest`` (each unit attacks the nearest enemy in
 range, healers first, else walks towards the enemy; medivacs heal the most hurt ally), i.e.
 about what the built-in AI does to it. Prints, per scenario, the win rate (with its binomial
 standard error), mean return, enemies killed, allies lost and episode length over
 ``--episodes`` battles; ``--out`` also writes them as ``<out>.md`` and ``<out>.csv``.
-``--team stop`` has every agent stop every step instead (it wins nothing unless idle agents
-fight back, ``--auto-acquire``: the simulator's StarCraft II rule, off by default as in SMAClite).
+``--team stop`` has every agent stop every step instead: it wins only because idle agents fight
+back (the simulator's default, StarCraft II's rule; ``--no-auto-acquire`` for SMAClite's, where
+it wins nothing).
 """
 
 from __future__ import annotations
