@@ -137,8 +137,9 @@ class Args:
 # (of the best mean return where nothing wins yet; eval/tradeoff.py, sweeps in results/tuning/).
 # Each row says the budget it was tuned at and what its pairs, full communication and none win
 # there. lambda is the authors' value on every SMAC map (not tuned). "authors'" thresholds are the
-# values the authors published for StarCraft II, not re-tuned here. --lambda-var/--delta1/--delta2
-# override any of them.
+# values the authors published for StarCraft II, not re-tuned here. Rows but 6z_vs_24zerg's were
+# tuned under SMAClite's idle rule (idle agents stand), the simulator's default before StarCraft
+# II's. --lambda-var/--delta1/--delta2 override any of them.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # 4M steps (vbc.py's default budget; tuned by hand before tune_thresholds.sh existed). VBC+VDN
     # wins 97.7% at beta 0.050 (full communication 95.3% at 0.97, none 89.8%); VBC+QMIX 98.4% at
@@ -147,11 +148,12 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
     # authors': the 1M-step models (results/tuning/6h_vs_8z_*) win at most 1 battle in 128 at any setting.
     "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),
-    # 1M steps, where no setting wins a battle yet, so chosen by mean test return: VBC+VDN 9.8 at
-    # beta 0.25 (full communication 10.0 at 0.51, none 9.0); VBC+QMIX 10.4 at beta 0, i.e. silent
-    # (full 10.3 at 0.69, none 10.4). Preliminary; the authors' delta2 (0.023, 0.019) let nobody reply.
-    # The scripted attack-nearest team wins 40% here (eval/scripted_battles.py): undertrained models.
-    "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.01, 3e-4),
+    # Under StarCraft II's idle rule, models trained with --train-every-episodes 2
+    # (results/runs_auto_acquire/): VBC+VDN at 1.52M steps wins 98.4% at beta 0.11 (full
+    # communication 89.8% at 0.92, none 96.1%); VBC+QMIX at 440k 97.7% at 0.077 (full 96.9% at
+    # 0.82, none 95.3%). The zealots hardly need to talk here; the authors' delta2 (0.023, 0.019)
+    # let nobody reply.
+    "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.01, 1e-5),
     # 2M steps. VBC+VDN wins 71.9% at beta 0.043 (full communication 60.2% at 0.64, none 54.7%);
     # VBC+QMIX 98.4% at 0.22 (full 99.2% at 0.81, none 94.5%).
     "2s3z": (4.0, 0.01, 3e-5, 0.01, 1e-5),
