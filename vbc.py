@@ -31,6 +31,7 @@ import math
 import os
 import random
 import signal
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -698,7 +699,7 @@ def upgrade_checkpoint(payload: dict) -> dict:
     """A format-1 payload as format 2: a combat run then had idle agents stand (SMAClite's rule),
     the default since is StarCraft II's, so its settings now say auto_acquire false explicitly."""
     if payload["format"] == 1:
-        env_kwargs = parse_env_kwargs(payload["args"]["env_kwargs"])
+        env_kwargs = parse_env_kwargs(payload["args"].get("env_kwargs", "{}"))
         if payload["env"] in envs.combat_names():
             env_kwargs.setdefault("auto_acquire", False)
         payload["args"] = {**payload["args"], "env_kwargs": json.dumps(env_kwargs)}
@@ -861,6 +862,7 @@ def train(args: Args) -> str:
     last = np.zeros((E, N), dtype=np.int64)
     episode_steps: list[list[tuple]] = [[] for _ in range(E)]
     session_start, wall_before, start_steps = time.perf_counter(), progress["wall_time"], progress["env_steps"]
+    print(f"run folder: {run_dir}", flush=True)
     bar = tqdm(total=args.total_timesteps, initial=progress["env_steps"], unit="step", dynamic_ncols=True,
                desc=f"{args.comm}+{args.mixer} {envs.canonical_name(args.env)}")
 
@@ -939,6 +941,10 @@ def main() -> None:
         run_dir = train(args)
     except ValueError as error:  # bad input: one clear line, no traceback
         raise SystemExit(f"error: {error}") from None
+    except KeyboardInterrupt:  # the checkpoint of the last evaluation is whole (written atomically)
+        print("\ninterrupted: `python vbc.py --resume RUN_FOLDER/checkpoint.pt` goes on from the last evaluation "
+              "(RUN_FOLDER: printed at the start)", file=sys.stderr)
+        raise SystemExit(130) from None
     print(f"run saved in {run_dir}")
 
 

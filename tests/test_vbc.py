@@ -409,3 +409,25 @@ def test_tracking_without_wandb_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "wandb", None)  # as if not installed: import raises ImportError
     with pytest.raises(ValueError, match="--track needs Weights & Biases: pip install wandb"):
         short_run(tmp_path, track=True)
+
+
+def test_ctrl_c_stops_a_run_with_one_line_saying_how_to_resume(tmp_path):
+    import subprocess
+    import time
+
+    repo = os.path.dirname(os.path.abspath(vbc.__file__))
+    environment = {**os.environ, "PYTHONPATH": repo + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    run = subprocess.Popen([sys.executable, os.path.join(repo, "vbc.py"), "--env", "signal", "--eval-interval", "200",
+                            "--eval-episodes", "8", "--total-timesteps", "100000000", "--run-dir", str(tmp_path)],
+                           env=environment, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while (not any(f.endswith(".pt") for _, _, files in os.walk(tmp_path) for f in files)
+           and run.poll() is None and time.time() < deadline):
+        time.sleep(0.2)
+    run.send_signal(signal.SIGINT)
+    out, err = run.communicate(timeout=60)
+    assert run.returncode == 130 and "Traceback" not in err, err[-2000:]
+    assert "interrupted: `python vbc.py --resume RUN_FOLDER/checkpoint.pt`" in err
+    (folder,) = os.listdir(tmp_path)
+    assert f"run folder: {os.path.join(str(tmp_path), folder)}" in out
+    assert vbc.load_checkpoint(os.path.join(str(tmp_path), folder, "checkpoint.pt"))["progress"]["env_steps"] >= 0
