@@ -146,6 +146,8 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # wins 97.7% at beta 0.050 (full communication 95.3% at 0.97, none 89.8%); VBC+QMIX 98.4% at
     # 0.086 (full 98.4% at 0.93, none 95.3%). On the 2M-step models (results/tuning/3s_vs_4z_*)
     # the same pairs give 67% at 0.083 and 81% at 0.36: the best thresholds move with training.
+    # Under StarCraft II's idle rule, on a 3.64M-step VBC+VDN model, the VBC+VDN pair wins 99.2%
+    # at 0.039 (full 93.8% at 1.00, none 98.4%; results/tuning/3s_vs_4z_vbc_vdn_sc2_rule.csv).
     "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
     # authors': the 1M-step models (results/tuning/6h_vs_8z_*) win at most 1 battle in 128 at any setting.
     "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),

@@ -105,7 +105,7 @@ def plot(rows: list[dict], metric: str, out: str, confidence: float, smooth: int
             steps = [r["env_steps"] for r in part]
             color = colors.setdefault(method, f"C{len(colors)}")
             ax.plot(steps, [r["mean"] for r in part], color=color,
-                    label=f"{label(method)} ({part[0]['seeds']} seeds)")
+                    label=f"{label(method)} ({part[0]['seeds']} seed{'s' if part[0]['seeds'] != 1 else ''})")
             low, high = np.array([r["low"] for r in part]), np.array([r["high"] for r in part])
             if metric in ("win_rate", "beta"):  # a rate's band is drawn inside [0, 1]; the CSV keeps it whole
                 low, high = low.clip(0, 1), high.clip(0, 1)
