@@ -149,8 +149,12 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # Under StarCraft II's idle rule, on a 3.64M-step VBC+VDN model, the VBC+VDN pair wins 99.2%
     # at 0.039 (full 93.8% at 1.00, none 98.4%; results/tuning/3s_vs_4z_vbc_vdn_sc2_rule.csv).
     "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
-    # authors': the 1M-step models (results/tuning/6h_vs_8z_*) win at most 1 battle in 128 at any setting.
-    "6h_vs_8z": (1.7, 0.23, 0.1, 0.11, 0.03),
+    # VBC+QMIX tuned under StarCraft II's idle rule, on a model trained 960k steps with
+    # --train-every-episodes 2 (results/runs_auto_acquire/): 100% at beta 0.40 (full communication
+    # 93.8% at 0.81, none 57.0%; 0.06 / 3e-4 gives 97.7% at 0.12), where the authors' 0.11 / 0.03
+    # lets nobody reply. VBC+VDN keeps the authors' pair: under SMAClite's rule its 1M-step model
+    # (results/tuning/6h_vs_8z_vbc_vdn.csv) won at most 1 battle in 128 at any setting.
+    "6h_vs_8z": (1.7, 0.23, 0.1, 0.1, 1e-4),
     # Under StarCraft II's idle rule, models trained with --train-every-episodes 2
     # (results/runs_auto_acquire/): VBC+VDN at 1.52M steps wins 98.4% at beta 0.11 (full
     # communication 89.8% at 0.92, none 96.1%); VBC+QMIX at 440k 97.7% at 0.077 (full 96.9% at
