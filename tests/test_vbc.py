@@ -5,6 +5,7 @@ import json
 import os
 import signal
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -364,6 +365,10 @@ def test_resume_drops_the_row_of_an_evaluation_whose_checkpoint_was_not_saved(tm
 
     with SummaryWriter(run_dir) as killed:  # ... and its TensorBoard scalar
         killed.add_scalar("charts/win_rate", -1.0, 400)
+    # TensorBoard reads event files in name order: time in seconds, host, pid, then a per-process
+    # counter compared as text (".10" < ".9"). A resume is a later process; here it is the same
+    # one, so let a second pass for its file to sort after the killed run's, as it would.
+    time.sleep(1.1)
     vbc.train(args(resume=os.path.join(run_dir, "checkpoint.pt"), total_timesteps=400))
     rows = list(csv.DictReader(open(metrics)))
     assert [int(r["env_steps"]) for r in rows] == [0, 200, 400]
@@ -413,7 +418,6 @@ def test_tracking_without_wandb_is_a_clear_error(tmp_path, monkeypatch):
 
 def test_ctrl_c_stops_a_run_with_one_line_saying_how_to_resume(tmp_path):
     import subprocess
-    import time
 
     repo = os.path.dirname(os.path.abspath(vbc.__file__))
     environment = {**os.environ, "PYTHONPATH": repo + os.pathsep + os.environ.get("PYTHONPATH", "")}
