@@ -138,9 +138,9 @@ class Args:
 # (of the best mean return where nothing wins yet; eval/tradeoff.py, sweeps in results/tuning/).
 # Each row says the budget it was tuned at and what its pairs, full communication and none win
 # there. lambda is the authors' value on every SMAC map (not tuned). "authors'" thresholds are the
-# values the authors published for StarCraft II, not re-tuned here. Rows but 6z_vs_24zerg's were
-# tuned under SMAClite's idle rule (idle agents stand), the simulator's default before StarCraft
-# II's. --lambda-var/--delta1/--delta2 override any of them.
+# values the authors published for StarCraft II, not re-tuned here. A pair was tuned under
+# SMAClite's idle rule (idle agents stand; the simulator's default before StarCraft II's) unless
+# its comment says StarCraft II's. --lambda-var/--delta1/--delta2 override any of them.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # 4M steps (vbc.py's default budget; tuned by hand before tune_thresholds.sh existed). VBC+VDN
     # wins 97.7% at beta 0.050 (full communication 95.3% at 0.97, none 89.8%); VBC+QMIX 98.4% at

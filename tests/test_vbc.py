@@ -4,6 +4,7 @@ import csv
 import json
 import os
 import signal
+import subprocess
 import sys
 import time
 
@@ -388,8 +389,8 @@ def test_a_run_saved_before_the_idle_rule_changed_keeps_smaclites_rule(tmp_path)
     vbc.train(args(resume=checkpoint, total_timesteps=400))
     assert json.loads(json.load(open(os.path.join(run_dir, "args.json")))["env_kwargs"]) == {"auto_acquire": False}
     assert vbc.load_checkpoint(checkpoint)["format"] == vbc.CHECKPOINT_FORMAT
-    signal = {**payload, "env": "signal", "format": 1, "args": {**payload["args"], "env": "signal"}}
-    torch.save(signal, checkpoint)  # not a battle: nothing to keep
+    signal_game = {**payload, "env": "signal", "format": 1, "args": {**payload["args"], "env": "signal"}}
+    torch.save(signal_game, checkpoint)  # not a battle: nothing to keep
     assert vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"] == "{}"
     torch.save({**payload, "format": 99}, checkpoint)
     with pytest.raises(ValueError, match="is not a vbc.py checkpoint of format 1 or 2"):
@@ -417,8 +418,6 @@ def test_tracking_without_wandb_is_a_clear_error(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_stops_a_run_with_one_line_saying_how_to_resume(tmp_path):
-    import subprocess
-
     repo = os.path.dirname(os.path.abspath(vbc.__file__))
     environment = {**os.environ, "PYTHONPATH": repo + os.pathsep + os.environ.get("PYTHONPATH", "")}
     run = subprocess.Popen([sys.executable, os.path.join(repo, "vbc.py"), "--env", "signal", "--eval-interval", "200",
