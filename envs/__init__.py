@@ -41,18 +41,20 @@ def env_class(name: str) -> type:
     return OTHER_ENVS[canonical]() if canonical in OTHER_ENVS else CombatEnv
 
 
+def _options(cls: type) -> dict[str, Any]:
+    """An env class's options (its constructor's parameters but the batch's own) and their defaults."""
+    parameters = inspect.signature(cls).parameters
+    return {n: p.default for n, p in parameters.items() if n not in ("scenario", "num_envs", "seed")}
+
+
 def default_options(name: str) -> dict[str, Any]:
     """The options ``make(name)`` takes and their defaults ({} for a user's factory)."""
-    if ":" in name:
-        return {}
-    parameters = inspect.signature(env_class(name)).parameters
-    return {n: p.default for n, p in parameters.items() if n not in ("scenario", "num_envs", "seed")}
+    return {} if ":" in name else _options(env_class(name))
 
 
 def check_options(env_name: str, env_class: type, options: dict[str, Any]) -> None:
     """A ValueError that names the options ``env_class`` takes, if ``options`` has another."""
-    parameters = inspect.signature(env_class).parameters
-    allowed = [n for n in parameters if n not in ("scenario", "num_envs", "seed")]
+    allowed = list(_options(env_class))
     unknown = [k for k in options if k not in allowed]
     if unknown:
         raise ValueError(f"unknown option {', '.join(map(repr, unknown))} for env {env_name!r}; "

@@ -79,6 +79,8 @@ def env_key(env: str, env_kwargs: str | None) -> str:
     defaults, e.g. ``2s3z[auto_acquire=false]`` (a battle under SMAClite's idle rule) or
     ``predator_prey[team="prey"]``: such runs are experiments of their own."""
     options = json.loads(env_kwargs) if env_kwargs else {}
+    if not options:  # most runs: no need to look the env's defaults up
+        return env
     try:
         defaults = envs.default_options(env)
     except ValueError:  # an env this checkout does not know: every option counts
@@ -132,7 +134,8 @@ def find_runs(roots: list[str] | tuple[str, ...] | str) -> list[Run]:
 def run_path(roots: list[str] | tuple[str, ...] | str, env: str, method: str, seed: int) -> str:
     """The folder of run (env, method, seed) under ``roots``, the one ``find_runs`` keeps (the
     most advanced restart); ValueError naming what was found when there is none."""
-    canonical = envs.canonical_name(scenario_of(env)) + env[len(scenario_of(env)):]
+    scenario = scenario_of(env)
+    canonical = envs.canonical_name(scenario) + env[len(scenario):]
     runs = find_runs(roots)
     for run in runs:
         if run.key == (canonical, method, seed):

@@ -36,7 +36,7 @@ import os
 # unless NUMBA_NUM_THREADS says otherwise (read when numba is first imported: here, usually).
 _omp_threads = os.environ.get("OMP_NUM_THREADS", "")
 if _omp_threads.isdigit() and int(_omp_threads) > 0 and "NUMBA_NUM_THREADS" not in os.environ:
-    os.environ["NUMBA_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"]
+    os.environ["NUMBA_NUM_THREADS"] = _omp_threads
 
 import numpy as np  # noqa: E402
 from numba import njit, prange  # noqa: E402
