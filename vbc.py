@@ -161,11 +161,12 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # 0.82, none 95.3%). The zealots hardly need to talk here; the authors' delta2 (0.023, 0.019)
     # let nobody reply.
     "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.01, 1e-5),
-    # 2M steps. VBC+VDN tuned under StarCraft II's idle rule (results/tuning/2s3z_vbc_vdn_sc2_rule.csv):
-    # 71.1% at beta 0.23 (full communication 64.8% at 0.59, none 50.8%; under SMAClite's rule its
-    # model liked 0.01 / 3e-5, 71.9% at 0.043, which gives 54.7% here). VBC+QMIX, under SMAClite's
-    # rule: 98.4% at 0.22 (full 99.2% at 0.81, none 94.5%).
-    "2s3z": (4.0, 0.06, 3e-5, 0.01, 1e-5),
+    # 2M steps, both pairs tuned under StarCraft II's idle rule (results/tuning/2s3z_*_sc2_rule.csv).
+    # VBC+VDN: 71.1% at beta 0.23 (full communication 64.8% at 0.59, none 50.8%; under SMAClite's
+    # rule its model liked 0.01 / 3e-5, 71.9% at 0.043, which gives 54.7% here). VBC+QMIX wins
+    # 91.4% with no messages at all (full 89.1% at 0.87; the SMAClite-rule pair 0.01 / 1e-5 gives
+    # 84.4% at 0.24), so its pair lets nobody reply.
+    "2s3z": (4.0, 0.06, 3e-5, 0.01, 1e-3),
     # Models trained with --train-every-episodes 2 (results/runs_train_every_2/; with the authors' 1
     # gradient step per 8 episodes none won a battle in 1M steps). VBC+VDN at 1.84M steps wins 64.1%
     # at beta 0.15 (full communication 62.5% at 0.40, none 49.2%); VBC+QMIX at 1.6M wins 100% with
