@@ -142,13 +142,14 @@ class Args:
 # SMAClite's idle rule (idle agents stand; the simulator's default before StarCraft II's) unless
 # its comment says StarCraft II's. --lambda-var/--delta1/--delta2 override any of them.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
-    # 4M steps (vbc.py's default budget; tuned by hand before tune_thresholds.sh existed). VBC+VDN
-    # wins 97.7% at beta 0.050 (full communication 95.3% at 0.97, none 89.8%); VBC+QMIX 98.4% at
-    # 0.086 (full 98.4% at 0.93, none 95.3%). On the 2M-step models (results/tuning/3s_vs_4z_*)
-    # the same pairs give 67% at 0.083 and 81% at 0.36: the best thresholds move with training.
-    # Under StarCraft II's idle rule, on a 3.64M-step VBC+VDN model, the VBC+VDN pair wins 99.2%
-    # at 0.039 (full 93.8% at 1.00, none 98.4%; results/tuning/3s_vs_4z_vbc_vdn_sc2_rule.csv).
-    "3s_vs_4z": (2.0, 0.06, 3e-4, 0.07, 1e-4),
+    # VBC+VDN: tuned by hand under SMAClite's rule on a 4M-step model (vbc.py's default budget;
+    # 97.7% at beta 0.050, full communication 95.3% at 0.97, none 89.8%) and checked under
+    # StarCraft II's idle rule on a 3.64M-step model: 99.2% at 0.039 (full 93.8% at 1.00, none
+    # 98.4%; results/tuning/3s_vs_4z_vbc_vdn_sc2_rule.csv). VBC+QMIX tuned under StarCraft II's
+    # rule on a 2M-step model (results/tuning/3s_vs_4z_vbc_qmix_sc2_rule.csv): 93.0% at 0.38
+    # (full 93.8% at 0.94, none 74.2%), where the pair tuned under SMAClite's rule at 4M, 0.07 /
+    # 1e-4, gives 79.7% at 0.13: the best thresholds move with training.
+    "3s_vs_4z": (2.0, 0.06, 3e-4, 0.03, 1e-5),
     # VBC+QMIX tuned under StarCraft II's idle rule, on a model trained 960k steps with
     # --train-every-episodes 2 (results/runs_auto_acquire/): 100% at beta 0.40 (full communication
     # 93.8% at 0.81, none 57.0%; 0.06 / 3e-4 gives 97.7% at 0.12), where the authors' 0.11 / 0.03
