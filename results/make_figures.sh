@@ -16,6 +16,7 @@ $curves --envs navigation --metric distance --out results/navigation_distance
 python eval/plot_curves.py --runs results/runs_auto_acquire --smooth 5 --envs 3s_vs_4z 2s3z 6h_vs_8z 6z_vs_24zerg \
   --out results/win_rate_sc2_rule
 python eval/beta_table.py $runs --envs "${combat[@]}" --out results/beta_table
+python eval/claims.py $runs --envs "${combat[@]}" --out results/claims  # each of the paper's claims, Welch-tested
 python eval/mpe_table.py $runs --out results/mpe_table
 python eval/scripted_battles.py --no-auto-acquire --out results/scripted_battles  # what attack-move alone wins
 # ... and standing still where idle agents fight back (StarCraft II's rule, the default)

@@ -8,10 +8,11 @@ import os
 import numpy as np
 import pytest
 from PIL import Image
+from scipy import stats
 
 import vbc
 from envs.combat.render import COMM
-from eval import beta_table, mpe_table, plot_beta_episode, plot_curves, render_battles, tradeoff
+from eval import beta_table, claims, mpe_table, plot_beta_episode, plot_curves, render_battles, tradeoff
 from eval.runs import aligned, find_runs, mean_ci, read_metrics, run_path, write_rows
 
 T_975_2 = 4.302652729911275  # Student t, 97.5% quantile, 2 degrees of freedom (3 seeds)
@@ -181,6 +182,69 @@ def test_mpe_table_navigation_and_predator_scores(grid):
     text = mpe_table.markdown(rows, last=1)
     assert "| VBC+VDN | 2 | 500 | 0.410 ± " in text and "(2.687)" in text
     assert "| QMIX | 1 | 500 | 3.00 | 1.000 |" in text
+
+
+# ----------------------------------------------------------------------------- the paper's claims
+
+# Per-seed end-of-training win rates and betas of a made-up 2s3z grid (3 seeds a method).
+CLAIM_WINS = {"vbc_vdn": [0.9, 0.8, 0.85], "vbc_qmix": [0.7, 0.75, 0.8], "fc": [0.8, 0.9, 0.7],
+              "schednet": [0.5, 0.6, 0.55], "vdn": [0.3, 0.4, 0.35], "qmix": [0.2, 0.3, 0.25]}
+CLAIM_BETAS = {"vbc_vdn": 0.1, "vbc_qmix": 0.3, "fc": 0.9, "schednet": 0.4, "vdn": 0.0, "qmix": 0.0}
+
+
+@pytest.fixture
+def claim_grid(tmp_path):
+    for method, wins in CLAIM_WINS.items():
+        for seed, win in enumerate(wins, start=1):
+            make_run(tmp_path, "2s3z", method, seed, [0, 100, 200],
+                     {"win_rate": [0.0, 0.1, win], "beta": [0.5, 0.5, CLAIM_BETAS[method]]})
+    # Seed 4 of VBC+VDN went on to 300 steps and lost everything there: compared at the grid's 200.
+    make_run(tmp_path, "2s3z", "vbc_vdn", 4, [0, 100, 200, 300],
+             {"win_rate": [0.0, 0.1, 0.85, 0.0], "beta": [0.5, 0.5, 0.1, 0.9]})
+    return tmp_path
+
+
+def test_claims_are_welch_tests_on_per_seed_values_at_the_common_budget(claim_grid):
+    rows = claims.claims(claims.ClaimsArgs(runs=(str(claim_grid),), last=1))
+    found = {(r["claim"][0], r["a"], r["b"]): r for r in rows}
+    assert {r["env_steps"] for r in rows} == {200}
+    # VBC+VDN (0.9, 0.8, 0.85, 0.85) against VDN (0.3, 0.4, 0.35), by Welch's formulas.
+    a, b = np.array([0.9, 0.8, 0.85, 0.85]), np.array([0.3, 0.4, 0.35])
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    t = (a.mean() - b.mean()) / math.sqrt(va + vb)
+    dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    row = found[("1", "vbc_vdn", "vdn")]
+    assert row["a_mean"] == pytest.approx(0.85) and row["seeds_a"] == 4
+    assert row["p"] == pytest.approx(2 * stats.t.sf(t, dof)) and row["verdict"] == "holds"
+    pooled = found[("1", "vbc_vdn+vbc_qmix+fc+schednet", "vdn+qmix")]
+    assert (pooled["seeds_a"], pooled["seeds_b"]) == (13, 6) and pooled["b_mean"] == pytest.approx(0.3)
+    assert found[("2", "vbc_qmix", "schednet")]["verdict"] == "holds"
+    # VBC+QMIX wins a little less than FC (0.75 vs 0.8), not significantly: it matches.
+    fc = found[("3", "vbc_qmix", "fc")]
+    assert fc["difference"] == pytest.approx(-0.05) and fc["verdict"] == "holds"
+    assert (fc["beta_a"], fc["beta_b"]) == (pytest.approx(0.3), pytest.approx(0.9))
+    assert found[("4", "vbc_vdn", "schednet")]["ratio"] == pytest.approx(4.0)
+    assert found[("4", "vbc_vdn", "schednet")]["verdict"] == "holds"
+    assert found[("4", "vbc_qmix", "schednet")]["verdict"] == "fails"  # 0.4 / 0.3 < 2
+    text = claims.markdown(rows, claims.ClaimsArgs(last=1))
+    assert "*2s3z* (200 steps)" in text and "| 4 beta 2-10x below SchedNet's | VBC+QMIX vs SchedNet" in text
+    assert "10.0% vs 40.0%: 4.0x | holds |" in text
+
+
+def test_claim_verdicts_by_sign_and_significance():
+    assert claims.verdict(0.1, 0.01, 0.05) == "holds"
+    assert claims.verdict(0.1, 0.2, 0.05) == "leans"
+    assert claims.verdict(0.1, float("nan"), 0.05) == "leans"  # one seed: no test
+    assert claims.verdict(-0.1, 0.2, 0.05) == "leans against"
+    assert claims.verdict(-0.1, 0.01, 0.05) == "fails"
+    assert math.isnan(claims.welch_p(np.array([0.5]), np.array([0.1, 0.2])))
+
+
+def test_claims_of_a_missing_metric_or_no_runs_are_clear_errors(claim_grid, tmp_path):
+    with pytest.raises(ValueError, match="metric 'distance' is not in the metrics.csv"):
+        claims.claims(claims.ClaimsArgs(runs=(str(claim_grid),), metric="distance"))
+    with pytest.raises(ValueError, match="no run folders found"):
+        claims.claims(claims.ClaimsArgs(runs=(str(tmp_path / "empty"),)))
 
 
 # ----------------------------------------------------------------------------- figures of trained models

@@ -1,0 +1,181 @@
+"""The paper's claims, tested on run folders: one verdict per claim and scenario, with the numbers.
+
+    python eval/claims.py --runs results/runs --out results/claims
+
+The claims (the paper's section 5 and Table 2):
+
+1. *communication helps*: the methods that communicate (VBC+VDN, VBC+QMIX, FC, SchedNet) win more
+   than those that do not (VDN, QMIX): every pair, and the two groups pooled;
+2. *VBC beats SchedNet*: VBC+VDN and VBC+QMIX each win more than SchedNet;
+3. *VBC matches full communication*: VBC's win rate against FC's, and how many fewer pairs talk;
+4. *VBC's beta is 2-10x lower than SchedNet's*: SchedNet's beta over VBC's.
+
+Each run gives the mean of its last ``--last`` evaluations (as the beta table does) up to the
+budget every run of the scenario reached, so that a run trained further (for tuning, say) is
+compared at the others' budget. Win rates are compared by Welch's t-test on those per-seed values
+(two-sided; scipy.stats.ttest_ind with unequal variances): a claim "holds" where the difference
+has the claimed sign and p < ``--alpha``, "leans" where it has that sign but p does not reach
+alpha, "leans against" where it has the other sign and p does not reach alpha, and "fails" where
+it has the other sign and p does. Matching FC (claim 3) cannot be shown by such a test, so it
+holds unless VBC wins significantly less than FC; its beta column says at what cost. The beta
+claim holds where the ratio is at least 2. Writes ``<out>.md`` and ``<out>.csv``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from eval.runs import Run, final_value, find_runs, group, label, write_rows  # noqa: E402
+
+COMMUNICATING = ("vbc_vdn", "vbc_qmix", "fc", "schednet")
+SILENT = ("vdn", "qmix")
+VBC = ("vbc_vdn", "vbc_qmix")
+
+
+@dataclass
+class ClaimsArgs:
+    """Test the paper's claims on run folders: Welch's t-test on per-seed end-of-training win rates."""
+
+    runs: tuple[str, ...] = ("runs",)
+    """folders holding run folders"""
+    out: str = "results/claims"
+    """output path without extension (.md and .csv are written)"""
+    last: int = 5
+    """evaluations at the end of each run that are averaged"""
+    envs: tuple[str, ...] = ()
+    """scenarios to test (default: every env found)"""
+    metric: str = "win_rate"
+    """the column compared in claims 1-3 (return where nothing is won, e.g. navigation)"""
+    alpha: float = 0.05
+    """significance level of the tests"""
+
+
+def welch_p(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sided p-value of Welch's t-test; nan with fewer than two values a side or no spread."""
+    from scipy import stats
+
+    if len(a) < 2 or len(b) < 2 or (np.var(a) == 0 and np.var(b) == 0):
+        return float("nan")
+    return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+
+
+def verdict(difference: float, p: float, alpha: float) -> str:
+    """The verdict on a claim that ``difference`` > 0 (see the module's docstring); p may be nan."""
+    significant = p < alpha  # False for nan: one seed a side gives no test
+    if difference > 0:
+        return "holds" if significant else "leans"
+    return "fails" if significant else "leans against"
+
+
+def end_values(runs: list[Run], metric: str, last: int, budget: float) -> np.ndarray:
+    return np.array([final_value(r, metric, last, budget) for r in runs])
+
+
+def compare(env: str, claim: str, name_a: str, a: np.ndarray, name_b: str, b: np.ndarray, alpha: float) -> dict:
+    difference = float(a.mean() - b.mean())
+    p = welch_p(a, b)
+    return {"env": env, "claim": claim, "a": name_a, "b": name_b, "a_mean": float(a.mean()),
+            "b_mean": float(b.mean()), "difference": difference, "p": p, "seeds_a": len(a), "seeds_b": len(b),
+            "verdict": verdict(difference, p, alpha)}
+
+
+def claims(args: ClaimsArgs) -> list[dict]:
+    """One row per comparison: the scenario, the claim, the two sides' means, the p-value, the verdict."""
+    if args.last < 1:
+        raise ValueError(f"--last must be >= 1, got {args.last}")
+    if not 0.0 < args.alpha < 1.0:
+        raise ValueError(f"--alpha must lie between 0 and 1, got {args.alpha}")
+    runs = [r for r in find_runs(args.runs) if not args.envs or r.env in args.envs]
+    if not runs:
+        raise ValueError(f"no run folders found in {', '.join(args.runs)}")
+    missing = [r.path for r in runs if args.metric not in r.metrics]
+    if missing:
+        raise ValueError(f"metric {args.metric!r} is not in the metrics.csv of {missing[0]}")
+    rows = []
+    for env, by_method in group(runs, args.envs).items():
+        first = len(rows)
+        budget = min(r.env_steps for method_runs in by_method.values() for r in method_runs)
+        ends = {m: end_values(rs, args.metric, args.last, budget) for m, rs in by_method.items()}
+        betas = {m: end_values(rs, "beta", args.last, budget) for m, rs in by_method.items()}
+        talking = [m for m in COMMUNICATING if m in ends]
+        silent = [m for m in SILENT if m in ends]
+        for a in talking:
+            for b in silent:
+                rows.append(compare(env, "1 communication helps", a, ends[a], b, ends[b], args.alpha))
+        if talking and silent:
+            rows.append(compare(env, "1 communication helps", "+".join(talking),
+                                np.concatenate([ends[m] for m in talking]), "+".join(silent),
+                                np.concatenate([ends[m] for m in silent]), args.alpha))
+        for a in VBC:
+            if a in ends and "schednet" in ends:
+                rows.append(compare(env, "2 VBC beats SchedNet", a, ends[a], "schednet", ends["schednet"], args.alpha))
+        for a in VBC:
+            if a in ends and "fc" in ends:
+                row = compare(env, "3 VBC matches FC", a, ends[a], "fc", ends["fc"], args.alpha)
+                row["verdict"] = "fails" if row["verdict"] == "fails" else "holds"  # only a significant shortfall
+                row["beta_a"], row["beta_b"] = float(betas[a].mean()), float(betas["fc"].mean())
+                rows.append(row)
+        for a in VBC:
+            if a in betas and "schednet" in betas:
+                vbc_beta, sched_beta = float(betas[a].mean()), float(betas["schednet"].mean())
+                ratio = sched_beta / vbc_beta if vbc_beta > 0 else math.inf
+                rows.append({"env": env, "claim": "4 beta 2-10x below SchedNet's", "a": a, "b": "schednet",
+                             "beta_a": vbc_beta, "beta_b": sched_beta, "ratio": ratio,
+                             "seeds_a": len(betas[a]), "seeds_b": len(betas["schednet"]),
+                             "verdict": "holds" if ratio >= 2 else "fails"})
+        for row in rows[first:]:
+            row["env_steps"] = budget
+    return rows
+
+
+def side(name: str) -> str:
+    return " + ".join(label(m) for m in name.split("+"))
+
+
+def markdown(rows: list[dict], args: ClaimsArgs) -> str:
+    what = "win rate" if args.metric == "win_rate" else args.metric
+    lines = [f"**The paper's claims** (each run: mean {what} of its last {args.last} evaluations at the scenario's "
+             f"common budget; Welch's t-test, two-sided, alpha {args.alpha})", ""]
+    for env in dict.fromkeys(r["env"] for r in rows):
+        env_rows = [r for r in rows if r["env"] == env]
+        lines += [f"*{env}* ({env_rows[0]['env_steps']:,} steps)", "",
+                  f"| claim | comparison | {what} | p | beta | verdict |", "|---|---|---|---|---|---|"]
+        for r in env_rows:
+            comparison = f"{side(r['a'])} vs {side(r['b'])} ({r['seeds_a']} vs {r['seeds_b']} seeds)"
+            if "ratio" in r:
+                numbers, p = "", ""
+                beta = f"{r['beta_a']:.1%} vs {r['beta_b']:.1%}: {r['ratio']:.1f}x"
+            else:
+                fmt = (lambda v: f"{v:.1%}") if args.metric == "win_rate" else (lambda v: f"{v:.3g}")
+                numbers = f"{fmt(r['a_mean'])} vs {fmt(r['b_mean'])}"
+                p = "-" if math.isnan(r["p"]) else f"{r['p']:.3f}"
+                beta = f"{r['beta_a']:.1%} vs {r['beta_b']:.1%}" if "beta_a" in r else ""
+            lines.append(f"| {r['claim']} | {comparison} | {numbers} | {p} | {beta} | {r['verdict']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    args = tyro.cli(ClaimsArgs)
+    try:
+        rows = claims(args)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
+    text = markdown(rows, args)
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out + ".md", "w") as f:
+        f.write(text)
+    write_rows(rows, args.out + ".csv")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
