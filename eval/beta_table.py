@@ -19,7 +19,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import find_runs, label, scenario_of, summarize, write_rows  # noqa: E402
+from eval.runs import find_runs, label, scenario_of, summarize, write_table  # noqa: E402
 
 # The paper's Table 2 (beta at the end of training in StarCraft II), as fractions.
 PAPER_BETA: dict[str, dict[str, float]] = {
@@ -97,11 +97,8 @@ def main() -> None:
         rows = table(args)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     text = markdown(rows, args.last)
-    with open(args.out + ".md", "w") as f:
-        f.write(text)
-    write_rows(rows, args.out + ".csv")
+    write_table(text, rows, args.out)
     print(text)
 
 

@@ -33,7 +33,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import Run, final_value, find_runs, group, label, write_rows  # noqa: E402
+from eval.runs import Run, final_value, find_runs, group, label, write_table  # noqa: E402
 
 COMMUNICATING = ("vbc_vdn", "vbc_qmix", "fc", "schednet")
 SILENT = ("vdn", "qmix")
@@ -170,10 +170,7 @@ def main() -> None:
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
     text = markdown(rows, args)
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out + ".md", "w") as f:
-        f.write(text)
-    write_rows(rows, args.out + ".csv")
+    write_table(text, rows, args.out)
     print(text)
 
 

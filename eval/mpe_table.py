@@ -23,7 +23,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import find_runs, label, summarize, write_rows  # noqa: E402
+from eval.runs import find_runs, label, summarize, write_table  # noqa: E402
 
 # The paper's cooperative navigation figures (6 agents): average distance, collisions.
 PAPER_NAVIGATION = {"vbc_vdn": (2.687, 0.169), "schednet": (2.798, 0.176), "fc": (2.990, 0.161),
@@ -108,10 +108,7 @@ def main() -> None:
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
     text = markdown(rows, args.last)
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out + ".md", "w") as f:
-        f.write(text)
-    write_rows(rows, args.out + ".csv")
+    write_table(text, rows, args.out)
     print(text)
 
 

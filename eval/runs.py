@@ -228,6 +228,14 @@ def write_rows(rows: list[dict], path: str) -> None:
         writer.writerows(rows)
 
 
+def write_table(text: str, rows: list[dict], out: str) -> None:
+    """A table as ``<out>.md`` (``text``) and ``<out>.csv`` (``rows``), folders made as needed."""
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out + ".md", "w") as f:
+        f.write(text)
+    write_rows(rows, out + ".csv")
+
+
 def save_figure(fig, out: str) -> None:
     """A matplotlib figure as ``<out>.png`` and ``<out>.svg`` (folders made as needed), then closed."""
     import matplotlib.pyplot as plt
