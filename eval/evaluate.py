@@ -46,6 +46,8 @@ class EvalArgs:
     """probability that each reply is lost on the way (a robustness run); lost replies still count in beta"""
     seed: int = 12345
     """seed of the evaluation battles"""
+    env_kwargs: str = "{}"
+    """env options as JSON that replace the run's own, e.g. '{"terrain": true}' to play a model on the map's terrain"""
     cuda: bool = False
     """run the network on the GPU when one is available"""
 
@@ -67,13 +69,13 @@ def evaluate_settings(eval_args: EvalArgs) -> list[dict[str, float]]:
     else:
         d1s, d2s = (None,), (None,)
     env_name = run_args.env
+    env_options = {**vbc.parse_env_kwargs(run_args.env_kwargs), **vbc.parse_env_kwargs(eval_args.env_kwargs)}
     k = run_args.schednet_k if run_args.schednet_k is not None else vbc.default_schednet_k(learner.n_agents)
     results = []
     for d1 in d1s:
         for d2 in d2s:
             learner.args = dataclasses.replace(run_args, comm=comm, delta1=d1, delta2=d2, schednet_k=k)
-            env = CommCounter(envs.make(env_name, num_envs=eval_args.episodes, seed=eval_args.seed,
-                                        **vbc.parse_env_kwargs(run_args.env_kwargs)),
+            env = CommCounter(envs.make(env_name, num_envs=eval_args.episodes, seed=eval_args.seed, **env_options),
                               drop_prob=eval_args.drop_prob, seed=eval_args.seed)
             result = vbc.evaluate(learner, env, eval_args.episodes, seed=eval_args.seed)
             results.append({"delta1": d1, "delta2": d2, **result})

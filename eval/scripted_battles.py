@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from envs.combat import PAPER_SCENARIOS, core  # noqa: E402
 from envs.combat.scripted import attack_nearest  # noqa: E402
-from eval.runs import write_rows  # noqa: E402
+from eval.runs import write_table  # noqa: E402
 
 
 @dataclass
@@ -42,6 +42,8 @@ class ScriptedArgs:
     """the scripted team: attack the nearest enemy (envs.combat.scripted), or stop every step"""
     auto_acquire: bool = True
     """idle agents attack what comes near (StarCraft II's rule, the default); off: they stand (SMAClite's)"""
+    terrain: bool = False
+    """play on the scenarios' terrain (SMAClite's pathable cells of the SMAC maps); off: open maps"""
     episodes: int = 256
     """battles per scenario (played at once, one batch)"""
     seed: int = 12345
@@ -51,9 +53,9 @@ class ScriptedArgs:
 
 
 def play(scenario: str, episodes: int, seed: int, team: str = "attack_nearest",
-         auto_acquire: bool = True) -> dict[str, float]:
+         auto_acquire: bool = True, terrain: bool = False) -> dict[str, float]:
     """The first battle of each of ``episodes`` parallel battles, played by the scripted team."""
-    env = envs.make(scenario, num_envs=episodes, seed=seed, auto_acquire=auto_acquire)
+    env = envs.make(scenario, num_envs=episodes, seed=seed, auto_acquire=auto_acquire, terrain=terrain)
     _, _, avail = env.reset(seed=seed)
     active = np.ones(episodes, dtype=bool)
     won = np.zeros(episodes, dtype=bool)
@@ -75,11 +77,13 @@ def play(scenario: str, episodes: int, seed: int, team: str = "attack_nearest",
             "allies_lost": float(lost.mean()), "allies": env.n_agents, "episode_length": float(length.mean())}
 
 
-def markdown(rows: list[dict], episodes: int, team: str = "attack_nearest", auto_acquire: bool = True) -> str:
+def markdown(rows: list[dict], episodes: int, team: str = "attack_nearest", auto_acquire: bool = True,
+             terrain: bool = False) -> str:
     who = "Scripted attack-nearest team" if team == "attack_nearest" else "A team that only stops"
-    flags = (" --team stop" if team == "stop" else "") + ("" if auto_acquire else " --no-auto-acquire")
+    flags = ((" --team stop" if team == "stop" else "") + ("" if auto_acquire else " --no-auto-acquire")
+             + (" --terrain" if terrain else ""))
     rule = (", idle agents fighting what comes near (StarCraft II's rule)" if auto_acquire
-            else ", idle agents standing (SMAClite's rule)")
+            else ", idle agents standing (SMAClite's rule)") + (", on the maps' terrain" if terrain else "")
     lines = [f"{who}{rule}, {episodes} battles per scenario (`eval/scripted_battles.py{flags}`).", "",
              "| scenario | win rate | return | enemies killed | allies lost | episode length |",
              "|---|---|---|---|---|---|"]
@@ -98,14 +102,12 @@ def main() -> None:
     unknown = [e for e in args.envs if e not in combat]
     if unknown:
         raise SystemExit(f"error: not combat scenarios: {', '.join(unknown)}; choose from {', '.join(combat)}")
-    rows = [play(envs.canonical_name(e), args.episodes, args.seed, args.team, args.auto_acquire) for e in args.envs]
-    text = markdown(rows, args.episodes, args.team, args.auto_acquire)
+    rows = [play(envs.canonical_name(e), args.episodes, args.seed, args.team, args.auto_acquire, args.terrain)
+            for e in args.envs]
+    text = markdown(rows, args.episodes, args.team, args.auto_acquire, args.terrain)
     print(text, end="")
     if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        with open(args.out + ".md", "w") as f:
-            f.write(text)
-        write_rows(rows, args.out + ".csv")
+        write_table(text, rows, args.out)
 
 
 if __name__ == "__main__":

@@ -54,3 +54,12 @@ def test_bad_requests_are_clear_errors(signal_checkpoint, tmp_path):
         ev.evaluate_settings(ev.EvalArgs(checkpoint=str(broken)))
     with pytest.raises(ValueError, match="--episodes must be >= 1"):
         ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, episodes=0))
+
+
+def test_env_options_can_replace_the_runs_own(signal_checkpoint):
+    own = ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, episodes=16))[0]
+    short = ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, episodes=16,
+                                             env_kwargs='{"episode_limit": 1}'))[0]
+    assert own["episode_length"] > 1 and short["episode_length"] == 1
+    with pytest.raises(ValueError, match="unknown option 'episode_limt' for env 'signal'"):
+        ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, env_kwargs='{"episode_limt": 1}'))

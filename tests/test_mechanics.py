@@ -243,6 +243,74 @@ def test_units_stay_inside_the_map():
     assert figures(env, 0)["x"] == pytest.approx(UNIT_TYPES["stalker"].radius)
 
 
+# --------------------------------------------------------------------------- terrain
+
+def test_simple_and_corridor_terrain_cells():
+    band = CombatEnv("2s3z", num_envs=1, terrain=True).pathable  # [y, x]
+    assert band.shape == (32, 32) and band[8:24].all() and not band[:8].any() and not band[24:].any()
+    assert CombatEnv("2s3z", num_envs=1).pathable.all()  # terrain off (the default): an open map
+    corridor = CombatEnv("6z_vs_24zerg", num_envs=1, terrain=True).pathable
+    # The neck: rows y = 12 and 13 share only the cells x = 11..14.
+    assert np.flatnonzero(corridor[12] & corridor[13]).tolist() == [11, 12, 13, 14]
+    for x, y in ((19.04, 19.12), (27.91, 28.24), (4.47, 4.33)):  # both starts and the attack point
+        assert corridor[int(y), int(x)]
+    assert CombatEnv("3s_vs_4z", num_envs=1, terrain=True).pathable.all()  # open in SMAClite too
+
+
+def test_terrain_makes_moves_off_the_pathable_band_unavailable():
+    for terrain, expected in ((True, False), (False, True)):
+        env = battle("2s3z", keep=[0, 5], terrain=terrain)
+        env.set_unit(0, 0, x=16.0, y=8.9)  # half a move south is y = 7.9, off the band
+        env.set_unit(0, 5, x=FAR[0], y=FAR[1] - 10)
+        obs, _, avail = env.observe()
+        assert avail[0, 0, core.MOVE_SOUTH] == expected and avail[0, 0, core.MOVE_NORTH]
+        assert obs[0, 0, 1] == float(expected)  # the observation's move flags are the mask's (N, S, E, W)
+
+
+def test_a_unit_stops_at_a_wall_and_slides_along_it():
+    radius = UNIT_TYPES["stalker"].radius
+    env = battle("2s3z", keep=[0, 5], terrain=True)
+    env.set_unit(0, 0, x=16.0, y=9.05)
+    env.set_unit(0, 5, x=FAR[0], y=FAR[1] - 10)
+    env.observe()
+    act(env, a0=core.MOVE_SOUTH)
+    y = figures(env, 0)["y"]
+    # It walked south until its edge met the band's edge at y = 8, and no further.
+    assert 8.0 + radius <= y < 8.0 + radius + UNIT_TYPES["stalker"].speed * core.TICK
+    assert figures(env, 0)["x"] == 16.0
+    # A zealot chasing a target across the wall slides along it, keeping its x progress.
+    env = battle("2s3z", keep=[2, 5], terrain=True)
+    env.set_unit(0, 2, x=10.0, y=8.5)
+    env.set_unit(0, 5, x=13.0, y=6.0)  # off the band (hand-placed), south-east of the zealot
+    env.observe()
+    act(env, a2=core.N_NON_TARGET_ACTIONS + 0)  # attack enemy 0 (slot 5, a stalker)
+    zealot = figures(env, 2)
+    assert zealot["x"] > 10.5 and zealot["y"] >= 8.0 + UNIT_TYPES["zealot"].radius
+
+
+def test_zerglings_come_through_the_corridors_neck_and_nobody_stands_on_a_cliff():
+    env = battle("6z_vs_24zerg", keep=[0, *range(6, 30)], terrain=True)
+    env.set_unit(0, 0, x=4.47, y=4.33, hp=1e9)  # a zealot nothing can kill, at the zerglings' goal
+    env.observe()
+    ground = env._stats[:, core.AIR] == 0
+    through = False
+    for _ in range(40):
+        act(env)
+        positions = env.units[:, :, [core.X, core.Y]]
+        alive = env.units[:, :, core.HP] > 0
+        assert (env._fits(positions, env._stats[:, core.RADIUS]) | ~alive | ~ground).all()
+        through |= bool((env.units[0, 6:, core.Y] < 12.0).any())
+    assert through
+
+
+def test_units_spawned_onto_cliffs_are_moved_clear():
+    for scenario in ("6z_vs_24zerg", "2s3z", "MMM", "3s5z"):
+        env = CombatEnv(scenario, num_envs=256, seed=1, start_jitter=3.0, terrain=True)
+        ground = env._stats[:, core.AIR] == 0
+        fits = env._fits(env.units[:, :, [core.X, core.Y]], env._stats[:, core.RADIUS])
+        assert fits[:, ground].all(), scenario
+
+
 # --------------------------------------------------------------------------- idle agents
 
 @pytest.mark.parametrize("auto_acquire", [False, True])

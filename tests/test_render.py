@@ -67,6 +67,17 @@ def test_frame_size_follows_pixels_per_unit(env):
     assert frame.shape == (32 * 7 + caption_height(7), 32 * 7, 3)
 
 
+def test_terrain_cliffs_are_drawn_where_the_map_has_them():
+    open_map = CombatEnv("2s3z", seed=0, render_mode="rgb_array").render()
+    assert count(open_map, R.CLIFF, (0, 32 * PPU), (0, 32 * PPU)) == 0
+    env = CombatEnv("2s3z", seed=0, render_mode="rgb_array", terrain=True)
+    frame = env.render()
+    # SMAClite's band: y = 8..24 is ground, the rest cliff (rows count from the top, y from the bottom).
+    assert count_near(frame, R.CLIFF, to_pixel(env, 4.5, 4.5), 5) == 121
+    assert count_near(frame, R.CLIFF, to_pixel(env, 2.5, 12.5), 5) == 0
+    assert count(frame, R.CLIFF, (0, 32 * PPU), (0, 32 * PPU)) == 16 * 32 * PPU ** 2
+
+
 def test_render_without_render_mode_returns_none():
     assert CombatEnv("3m", seed=0).render() is None
 

@@ -11,6 +11,8 @@ one call (``numba.prange`` spreads them over the cores):
   pair tables ``damage[U, U]`` (damage per hit before armor; 0 where a unit cannot hit the
   other) and ``reach[U, U]`` (centre distance within which the first can hit or heal the
   second: weapon range plus both radii).
+- ``pathable[H, W]`` bool (shared): the map's cells of one map unit, ``[y, x]``, that ground
+  units may stand on; an empty ``[0, 0]`` array for an open map, which skips every terrain check.
 
 One agent step is ``TICKS_PER_STEP`` ticks of ``TICK`` seconds. Each tick, in order:
 1. the built-in AI picks targets for enemy units (attack-move, see ``_pick_targets``), and
@@ -20,7 +22,9 @@ One agent step is ``TICKS_PER_STEP`` ticks of ``TICK`` seconds. Each tick, in or
    are taken from the start-of-tick positions, then the hits land in slot order;
 3. separation: overlapping ground units are pushed apart along the line between their
    centres, each by half the overlap (one pass; flying units take no part), and everyone is
-   kept inside the map;
+   kept inside the map; then terrain: a ground unit whose footprint (its centre and the four
+   points a radius away along the axes) would stand on an unpathable cell keeps its old y, or
+   else its old x, or else its old place, so it slides along walls (see ``_resolve_terrain``);
 4. timers: weapon cooldowns, shield regeneration (10 s after the last damage, 2/s), zerg hp
    regeneration and energy regeneration; units at 0 hp are dead.
 """
@@ -82,6 +86,45 @@ def _dist(units, a, b):
 @njit(cache=True)
 def _is_attacking(orders, attacker, target):
     return orders[attacker, TARGET] == target  # (a moving unit has no target)
+
+
+@njit(cache=True, inline="always")
+def _cell_open(pathable, x, y):
+    """Whether the cell under point (x, y) is pathable; points on the map's far edges count as
+    the edge cells (the map's bounds are kept separately)."""
+    h, w = pathable.shape
+    ix = min(max(int(np.floor(x)), 0), w - 1)
+    iy = min(max(int(np.floor(y)), 0), h - 1)
+    return pathable[iy, ix]
+
+
+@njit(cache=True, inline="always")
+def _fits(pathable, x, y, r):
+    """Whether a ground unit of radius r can stand at (x, y): its centre and the four points a
+    radius away along the axes are on pathable cells."""
+    return (_cell_open(pathable, x, y) and _cell_open(pathable, x - r, y) and _cell_open(pathable, x + r, y)
+            and _cell_open(pathable, x, y - r) and _cell_open(pathable, x, y + r))
+
+
+@njit(cache=True)
+def _resolve_terrain(units, orders, stats, pathable, start_x, start_y):
+    """Keep ground units off unpathable cells after a tick's movement: a unit that would stand on
+    one keeps its start-of-tick y (sliding along x), or else its x (sliding along y), or else
+    stays where it was; a unit that was moving and could not move at all has arrived (idle)."""
+    for u in range(units.shape[0]):
+        if units[u, HP] <= 0.0 or stats[u, AIR] > 0.0:
+            continue
+        x, y, r = units[u, X], units[u, Y], stats[u, RADIUS]
+        if _fits(pathable, x, y, r):
+            continue
+        if _fits(pathable, x, start_y[u], r):
+            units[u, Y] = start_y[u]
+        elif _fits(pathable, start_x[u], y, r):
+            units[u, X] = start_x[u]
+        else:
+            units[u, X], units[u, Y] = start_x[u], start_y[u]
+            if orders[u, ORDER] == MOVE:
+                orders[u, ORDER] = IDLE
 
 
 @njit(cache=True)
@@ -170,7 +213,7 @@ def _land_hit(units, stats, target, amount):
 
 
 @njit(cache=True)
-def _tick(units, orders, stats, damage, reach, n_agents, width, height, attack_x, attack_y,
+def _tick(units, orders, stats, damage, reach, pathable, n_agents, width, height, attack_x, attack_y,
           fired, new_x, new_y):
     """Advance one battle by one tick; returns the reward (damage to enemies + kill bonuses)."""
     n_units = units.shape[0]
@@ -240,10 +283,10 @@ def _tick(units, orders, stats, damage, reach, n_agents, width, height, attack_x
             if t >= n_agents:  # only damage to enemies is rewarded
                 reward += dealt + (REWARD_KILL if killed else 0.0)
 
-    # Movement, then separation of ground units, then the map's edges.
-    for u in range(n_units):
-        units[u, X] = new_x[u]
-        units[u, Y] = new_y[u]
+    # Movement, then separation of ground units, then the map's edges and its terrain.
+    for u in range(n_units):  # swapped: new_x, new_y keep the start-of-tick positions, for the terrain
+        units[u, X], new_x[u] = new_x[u], units[u, X]
+        units[u, Y], new_y[u] = new_y[u], units[u, Y]
     for a in range(n_units):
         if units[a, HP] <= 0.0 or stats[a, AIR] > 0.0:
             continue
@@ -267,6 +310,8 @@ def _tick(units, orders, stats, damage, reach, n_agents, width, height, attack_x
         r = stats[u, RADIUS]
         units[u, X] = min(max(units[u, X], r), width - r)
         units[u, Y] = min(max(units[u, Y], r), height - r)
+    if pathable.shape[0] > 0:
+        _resolve_terrain(units, orders, stats, pathable, new_x, new_y)
 
     # Timers. A weapon fires when its cooldown is <= 0; the fraction of a tick it was late
     # carries over into the next cooldown, so attack rates match the figures on average.
@@ -316,7 +361,7 @@ def _issue_orders(units, orders, stats, actions, n_agents):
 
 
 @njit(cache=True)
-def _step_battle(units, orders, stats, damage, reach, actions, steps, e, n_agents, width, height,
+def _step_battle(units, orders, stats, damage, reach, pathable, actions, steps, e, n_agents, width, height,
                  attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won):
     """Advance battle ``e`` by one agent step; fills reward, terminated, truncated, won [e].
 
@@ -332,7 +377,7 @@ def _step_battle(units, orders, stats, damage, reach, actions, steps, e, n_agent
     _issue_orders(units[e], orders[e], stats, actions[e], n_agents)
     r = 0.0
     for _ in range(TICKS_PER_STEP):
-        r += _tick(units[e], orders[e], stats, damage, reach, n_agents, width, height,
+        r += _tick(units[e], orders[e], stats, damage, reach, pathable, n_agents, width, height,
                    attack_x, attack_y, fired, new_x, new_y)
     ally_fighters, enemy_fighters = 0, 0
     for u in range(n_units):
@@ -353,23 +398,23 @@ def _step_battle(units, orders, stats, damage, reach, actions, steps, e, n_agent
 # Two drivers over the battles: one spread over the cores, one serial for small batches,
 # where starting threads costs more than it saves (and suffers most when cores are busy).
 @njit(cache=True, parallel=True)
-def step_battles(units, orders, stats, damage, reach, actions, steps, n_agents, width, height,
+def step_battles(units, orders, stats, damage, reach, pathable, actions, steps, n_agents, width, height,
                  attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won):
     for e in prange(units.shape[0]):
-        _step_battle(units, orders, stats, damage, reach, actions, steps, e, n_agents, width, height,
+        _step_battle(units, orders, stats, damage, reach, pathable, actions, steps, e, n_agents, width, height,
                      attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won)
 
 
 @njit(cache=True)
-def step_battles_serial(units, orders, stats, damage, reach, actions, steps, n_agents, width, height,
+def step_battles_serial(units, orders, stats, damage, reach, pathable, actions, steps, n_agents, width, height,
                         attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won):
     for e in range(units.shape[0]):
-        _step_battle(units, orders, stats, damage, reach, actions, steps, e, n_agents, width, height,
+        _step_battle(units, orders, stats, damage, reach, pathable, actions, steps, e, n_agents, width, height,
                      attack_x, attack_y, episode_limit, reward_scale, reward, terminated, truncated, won)
 
 
 @njit(cache=True)
-def _observe_battle(units, stats, unit_type_id, last_actions, e, n_agents, n_actions,
+def _observe_battle(units, stats, pathable, unit_type_id, last_actions, e, n_agents, n_actions,
                     width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
                     obs_last_action, obs_agent_id, state_last_action, obs, state, avail):
     """Write SMAC's observations, global state and availability masks of battle ``e``.
@@ -383,7 +428,8 @@ def _observe_battle(units, stats, unit_type_id, last_actions, e, n_agents, n_act
     state = per ally: hp, cooldown (a healer's energy), x, y (from the map centre, over
             the map's size), [shield], [type] | per enemy: hp, x, y, [shield], [type]
             | [every agent's last action one-hot]
-    avail = no-op (dead only) | stop | 4 moves (destination half a move away inside the map)
+    avail = no-op (dead only) | stop | 4 moves (the point half a move away inside the map, on a
+            pathable cell: SMAC's check)
             | attack enemy k (alive, centre within SHOOT_RANGE) or, for a healer, heal ally k
     """
     n_units = units.shape[1]
@@ -408,7 +454,8 @@ def _observe_battle(units, stats, unit_type_id, last_actions, e, n_agents, n_act
         for m in range(4):
             px = un[i, X] + MOVE_DX[m] * MOVE_AMOUNT / 2
             py = un[i, Y] + MOVE_DY[m] * MOVE_AMOUNT / 2
-            avail[e, i, MOVE_NORTH + m] = 0.0 <= px < width and 0.0 <= py < height
+            avail[e, i, MOVE_NORTH + m] = (0.0 <= px < width and 0.0 <= py < height
+                                           and (pathable.shape[0] == 0 or _cell_open(pathable, px, py)))
         healer = stats[i, HEALER] > 0.0
         for k in range(n_actions - N_NON_TARGET_ACTIONS):
             t = k if healer else n_agents + k
@@ -508,20 +555,20 @@ def _observe_battle(units, stats, unit_type_id, last_actions, e, n_agents, n_act
 
 
 @njit(cache=True, parallel=True)
-def observe_battles(units, stats, unit_type_id, last_actions, env_ids, n_agents, n_actions,
+def observe_battles(units, stats, pathable, unit_type_id, last_actions, env_ids, n_agents, n_actions,
                     width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
                     obs_last_action, obs_agent_id, state_last_action, obs, state, avail):
     for k in prange(env_ids.shape[0]):
-        _observe_battle(units, stats, unit_type_id, last_actions, env_ids[k], n_agents, n_actions,
+        _observe_battle(units, stats, pathable, unit_type_id, last_actions, env_ids[k], n_agents, n_actions,
                         width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
                         obs_last_action, obs_agent_id, state_last_action, obs, state, avail)
 
 
 @njit(cache=True)
-def observe_battles_serial(units, stats, unit_type_id, last_actions, env_ids, n_agents, n_actions,
+def observe_battles_serial(units, stats, pathable, unit_type_id, last_actions, env_ids, n_agents, n_actions,
                            width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
                            obs_last_action, obs_agent_id, state_last_action, obs, state, avail):
     for k in range(env_ids.shape[0]):
-        _observe_battle(units, stats, unit_type_id, last_actions, env_ids[k], n_agents, n_actions,
+        _observe_battle(units, stats, pathable, unit_type_id, last_actions, env_ids[k], n_agents, n_actions,
                         width, height, n_type_bits, ally_shield_bits, enemy_shield_bits,
                         obs_last_action, obs_agent_id, state_last_action, obs, state, avail)

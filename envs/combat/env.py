@@ -50,7 +50,10 @@ class CombatEnv:
     its target, attacks what comes within its scan range or attacks it, healers heal, chosen as
     the built-in AI chooses, and stays put otherwise; False, SMAClite's: it stands idle until told
     otherwise. Runs saved before this default changed ran with False and keep it: vbc.py's
-    checkpoint format 1).
+    checkpoint format 1), ``terrain`` (False: an open map; True: the scenario's terrain, SMAClite's
+    pathable cells of the SMAC map, where it has any: ground units cannot enter the other cells, a
+    move towards one is unavailable as in SMAC, and units spawned onto one are moved towards
+    their team's start point until they stand clear).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1 / (core.TICK * core.TICKS_PER_STEP)}
@@ -69,6 +72,7 @@ class CombatEnv:
         render_mode: str | None = None,
         autoreset: bool = True,
         auto_acquire: bool = True,
+        terrain: bool = False,
     ) -> None:
         self.scenario: Scenario = get_scenario(scenario)
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
@@ -90,6 +94,7 @@ class CombatEnv:
         self.state_last_action = bool(state_last_action)
         self.invalid_action, self.start_jitter, self.render_mode = invalid_action, float(start_jitter), render_mode
         self.autoreset, self.auto_acquire = bool(autoreset), bool(auto_acquire)
+        self.terrain = bool(terrain)
 
         self.unit_types = sc.ally_types + sc.enemy_types  # one per slot: agents first
         self.n_agents, self.n_enemies = sc.n_agents, sc.n_enemies
@@ -97,6 +102,10 @@ class CombatEnv:
         has_healer = any(t.is_healer for t in sc.ally_types)
         self.n_actions = core.N_NON_TARGET_ACTIONS + max(self.n_enemies, self.n_agents if has_healer else 0)
         self.width, self.height = map(float, sc.map_size)
+        self.pathable = sc.pathing_grid() if self.terrain else np.ones((int(self.height), int(self.width)), dtype=bool)
+        # What the kernels get: the grid, or an empty one that skips the terrain checks (open maps).
+        has_terrain = self.terrain and not self.pathable.all()
+        self._terrain_cells = self.pathable if has_terrain else np.zeros((0, 0), dtype=bool)
 
         # Feature sizes, as SMAC computes them.
         self.n_type_bits = len(sc.unit_type_names)
@@ -167,7 +176,7 @@ class CombatEnv:
         self.last_actions[:] = actions
         step = core.step_battles if self.num_envs >= PARALLEL_MIN_ENVS else core.step_battles_serial
         step(
-            self.units, self.orders, self._stats, self._damage, self._reach, actions, self.steps,
+            self.units, self.orders, self._stats, self._damage, self._reach, self._terrain_cells, actions, self.steps,
             self.n_agents, self.width, self.height, *self.scenario.attack_point, self.episode_limit,
             self.reward_scale, self._reward, self._terminated, self._truncated, self._won,
         )
@@ -199,7 +208,7 @@ class CombatEnv:
     def _observe(self, env_ids: np.ndarray) -> None:
         observe = core.observe_battles if len(env_ids) >= PARALLEL_MIN_ENVS else core.observe_battles_serial
         observe(
-            self.units, self._stats, self._unit_type_id, self.last_actions, env_ids, self.n_agents,
+            self.units, self._stats, self._terrain_cells, self._unit_type_id, self.last_actions, env_ids, self.n_agents,
             self.n_actions, self.width, self.height, self.n_type_bits, self.ally_shield_bits,
             self.enemy_shield_bits, self.obs_last_action, self.obs_agent_id, self.state_last_action,
             self._obs, self._state, self._avail,
@@ -233,8 +242,12 @@ class CombatEnv:
         radius = self._stats[:, core.RADIUS]
         u = self.units
         u[env_ids] = 0.0
-        u[env_ids, :, core.X] = np.clip(pos[..., 0], radius, self.width - radius)
-        u[env_ids, :, core.Y] = np.clip(pos[..., 1], radius, self.height - radius)
+        pos[..., 0] = np.clip(pos[..., 0], radius, self.width - radius)
+        pos[..., 1] = np.clip(pos[..., 1], radius, self.height - radius)
+        if self.terrain:
+            pos = self._clear_of_terrain(pos, team_start)
+        u[env_ids, :, core.X] = pos[..., 0]
+        u[env_ids, :, core.Y] = pos[..., 1]
         u[env_ids, :, core.HP] = self._stats[:, core.HP_MAX]
         u[env_ids, :, core.SHIELD] = self._stats[:, core.SHIELD_MAX]
         u[env_ids, :, core.ENERGY] = [t.energy_start for t in self.unit_types]
@@ -245,6 +258,28 @@ class CombatEnv:
         self._finished[env_ids] = False
         self._observe(env_ids.astype(np.int64))
         self.reset_count += n
+
+    def _clear_of_terrain(self, pos: np.ndarray, team_start: np.ndarray) -> np.ndarray:
+        """Start positions [n, U, 2] with every ground unit that would stand on unpathable cells
+        moved along the line to its team's start point (pathable) until it stands clear."""
+        radius = self._stats[:, core.RADIUS]
+        ground = self._stats[:, core.AIR] == 0
+        for fraction in np.linspace(1.0, 0.0, 21):
+            candidate = team_start + (pos - team_start) * fraction
+            for e, u in np.argwhere(ground & ~self._fits(pos, radius)):
+                if self._fits(candidate[e, u][None, None], radius[u:u + 1])[0, 0]:
+                    pos[e, u] = candidate[e, u]
+        return pos
+
+    def _fits(self, pos: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """core._fits over arrays: [n, U, 2] positions, [U] radii -> bool [n, U]."""
+        h, w = self.pathable.shape
+        fits = np.ones(pos.shape[:-1], dtype=bool)
+        for dx, dy in ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)):
+            ix = np.clip(np.floor(pos[..., 0] + dx * radius).astype(int), 0, w - 1)
+            iy = np.clip(np.floor(pos[..., 1] + dy * radius).astype(int), 0, h - 1)
+            fits &= self.pathable[iy, ix]
+        return fits
 
     # ------------------------------------------------------------------ actions
     def action_name(self, action: int, agent: int = 0) -> str:
@@ -320,7 +355,8 @@ class CombatEnv:
         from envs.combat.render import render_battle
 
         return render_battle(self.snapshot(env_index), [t.name for t in self.unit_types],
-                             (self.width, self.height), comm_pairs=comm_pairs)
+                             (self.width, self.height), comm_pairs=comm_pairs,
+                             pathable=self.pathable if self.terrain else None)
 
     def close(self) -> None:
         """Nothing to release; present for interface symmetry with other envs."""

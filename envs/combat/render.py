@@ -7,7 +7,8 @@ strip of ``caption_height(pixels_per_unit)`` rows gives the step number and how 
 of each team are alive. Keeping the caption below the map means that a map point ``(x, y)``
 lies at pixel ``(row, col) = (H - y * ppu, x * ppu)`` whatever the caption's size.
 
-What is drawn, bottom to top: the ground with a faint grid every 4 map units; dead units as
+What is drawn, bottom to top: the ground with a faint grid every 4 map units (unpathable
+cells, where the map has terrain, in a dark cliff colour); dead units as
 small grey crosses; communication lines (dashed orange, between agents whose messages got
 through); attack lines (thin, team-coloured; healing in green); living units as filled
 circles of their true radius in their team's colour (flying units, the healers, as a
@@ -26,6 +27,7 @@ from PIL import Image, ImageDraw, ImageFont
 # Colours (RGB). Team colours are saturated so that tests and eyes can tell them from the ground.
 GROUND = (226, 218, 196)
 GRID = (211, 202, 178)
+CLIFF = (92, 84, 70)
 ALLY = (40, 90, 220)
 ALLY_EDGE = (20, 45, 120)
 ENEMY = (210, 45, 40)
@@ -135,7 +137,8 @@ def _check_inputs(snapshot: dict[str, np.ndarray], type_names: list[str], map_si
 
 
 def render_battle(snapshot: dict[str, np.ndarray], type_names: list[str], map_size: tuple[float, float],
-                  comm_pairs: np.ndarray | None = None, pixels_per_unit: int = 20) -> np.ndarray:
+                  comm_pairs: np.ndarray | None = None, pixels_per_unit: int = 20,
+                  pathable: np.ndarray | None = None) -> np.ndarray:
     """An RGB frame of one battle: uint8 ``(H + caption_height(pixels_per_unit), W, 3)``.
 
     ``snapshot`` is ``CombatEnv.snapshot()``: per unit slot (agents first, then enemies) the
@@ -145,7 +148,8 @@ def render_battle(snapshot: dict[str, np.ndarray], type_names: list[str], map_si
     ``map_size`` is ``(width, height)`` in map units; ``H, W`` are those times
     ``pixels_per_unit``, rounded. ``comm_pairs``, bool ``[N, N]`` over the N agents, with
     ``[i, j]`` meaning "agent j's message reached agent i", draws a dashed line between each
-    such pair of living agents. See the module docstring for what is drawn.
+    such pair of living agents. ``pathable``, bool ``[height, width]`` map cells (``[y, x]``),
+    draws the cells that are not as cliffs. See the module docstring for what is drawn.
     """
     s = _check_inputs(snapshot, type_names, map_size, pixels_per_unit)
     is_ally = s["is_ally"].astype(bool)
@@ -162,6 +166,9 @@ def render_battle(snapshot: dict[str, np.ndarray], type_names: list[str], map_si
     frame = Image.new("RGB", (width_px, height_px + cap_h), CAPTION_BG)
     frame.paste(_ground(width_px, height_px, ppu), (0, 0))
     draw = ImageDraw.Draw(frame)
+    if pathable is not None:
+        for y, x in np.argwhere(~np.asarray(pathable, dtype=bool)):
+            draw.rectangle([x * ppu, height_px - (y + 1) * ppu, (x + 1) * ppu - 1, height_px - y * ppu - 1], fill=CLIFF)
 
     # Pixel centres of the units; the image's rows grow southwards, the map's y northwards.
     px = s["x"] * ppu

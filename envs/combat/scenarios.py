@@ -1,9 +1,10 @@
 """Battle scenarios, as data.
 
 The paper's six StarCraft II micromanagement battles plus small ones for fast tests.
-Episode limits default to the paper's (Table 1 of its appendix). Map size, start points and
-the point the built-in AI attack-moves to follow SMAClite's versions of the SMAC maps;
-the maps here are open (no terrain), bounded rectangles.
+Episode limits default to the paper's (Table 1 of its appendix). Map size, start points, the
+point the built-in AI attack-moves to and the terrain follow SMAClite's versions of the SMAC
+maps. Terrain is which cells of one map unit ground units may stand on; it applies where the
+env's ``terrain`` option is on (off by default: every map is then an open, bounded rectangle).
 
 Adding a scenario is adding one entry to ``SCENARIOS``.
 """
@@ -12,7 +13,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from envs.combat.units import UnitType, get_unit_type
+
+# Terrain as the pathable cells of each row of the map, y = 0 (south) upwards: one
+# [x_start, x_end) run per row, (0, 0) for a row without any.
+# SMAClite's "SIMPLE" terrain (its 2s3z, 3s5z and MMM): a band 16 units high across the map.
+SIMPLE_BAND = tuple((0, 32) if 8 <= y < 24 else (0, 0) for y in range(32))
+# SMAClite's "CORRIDOR" (SMAC's corridor, our 6z_vs_24zerg): a wide area in the north-east
+# (the zerglings' start), a narrow neck about 4 units wide at y = 12-13, x = 11-15, and a
+# strip in the south-west down to the zerglings' attack point.
+CORRIDOR = ((0, 0), (2, 14), (1, 14), (1, 13), (1, 13), (1, 13), (1, 13), (1, 13), (1, 13), (1, 13), (1, 13),
+            (1, 14), (2, 15), (11, 26), (12, 27), (13, 28), (13, 29), (12, 30), (11, 31), (11, 31), (11, 31),
+            (11, 31), (12, 31), (13, 31), (14, 31), (15, 31), (16, 31), (17, 31), (18, 31), (19, 31), (20, 30),
+            (0, 0))
 
 
 @dataclass(frozen=True)
@@ -27,7 +42,20 @@ class Scenario:
     ally_start: tuple[float, float] = (9.0, 16.0)
     enemy_start: tuple[float, float] = (23.0, 16.0)
     attack_point: tuple[float, float] = (9.0, 16.0)  # where the enemy attack-moves to
+    terrain: tuple[tuple[int, int], ...] = ()  # pathable [x_start, x_end) per map row; () = open map
     description: str = ""
+
+    def pathing_grid(self) -> np.ndarray:
+        """bool [height, width]: cell [y, x] (one map unit square) is pathable; all True without terrain."""
+        width, height = int(self.map_size[0]), int(self.map_size[1])
+        if not self.terrain:
+            return np.ones((height, width), dtype=bool)
+        if len(self.terrain) != height:
+            raise ValueError(f"scenario {self.name}: terrain has {len(self.terrain)} rows, the map {height}")
+        grid = np.zeros((height, width), dtype=bool)
+        for y, (start, end) in enumerate(self.terrain):
+            grid[y, start:end] = True
+        return grid
 
     @property
     def ally_types(self) -> list[UnitType]:
@@ -61,20 +89,22 @@ SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in (
         # The paper's six battles.
-        Scenario("2s3z", (("stalker", 2), ("zealot", 3)), (("stalker", 2), ("zealot", 3)), 120,
+        Scenario("2s3z", (("stalker", 2), ("zealot", 3)), (("stalker", 2), ("zealot", 3)), 120, terrain=SIMPLE_BAND,
                  description="2 stalkers and 3 zealots a side (symmetric)"),
         Scenario("MMM", (("marauder", 2), ("marine", 7), ("medivac", 1)),
-                 (("marauder", 2), ("marine", 7), ("medivac", 1)), 120,
+                 (("marauder", 2), ("marine", 7), ("medivac", 1)), 120, terrain=SIMPLE_BAND,
                  description="1 medivac, 2 marauders, 7 marines a side (symmetric)"),
-        Scenario("3s5z", (("stalker", 3), ("zealot", 5)), (("stalker", 3), ("zealot", 5)), 150,
+        Scenario("3s5z", (("stalker", 3), ("zealot", 5)), (("stalker", 3), ("zealot", 5)), 150, terrain=SIMPLE_BAND,
                  description="3 stalkers and 5 zealots a side (symmetric)"),
+        # Open maps: SMAClite's 3s_vs_5z, of the same family as these two, has no terrain (and
+        # SMAClite has no 6h_vs_8z, 3m or 2m_vs_1z to take terrain from).
         Scenario("3s_vs_4z", (("stalker", 3),), (("zealot", 4),), 150,
                  description="3 stalkers against 4 zealots: kite or lose"),
         Scenario("6h_vs_8z", (("hydralisk", 6),), (("zealot", 8),), 200,
                  description="6 hydralisks against 8 zealots"),
         Scenario("6z_vs_24zerg", (("zealot", 6),), (("zergling", 24),), 200,
-                 ally_start=(19.04, 19.12), enemy_start=(27.91, 28.24), attack_point=(4.47, 4.33),
-                 description="6 zealots against 24 zerglings (SMAC's 'corridor', here on an open map)"),
+                 ally_start=(19.04, 19.12), enemy_start=(27.91, 28.24), attack_point=(4.47, 4.33), terrain=CORRIDOR,
+                 description="6 zealots against 24 zerglings (SMAC's 'corridor'; its neck with terrain=True)"),
         # Small battles for fast tests and quick experiments (SMAC has maps of these names).
         Scenario("3m", (("marine", 3),), (("marine", 3),), 60,
                  description="3 marines a side (symmetric, small)"),
