@@ -173,10 +173,13 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # at beta 0.15 (full communication 62.5% at 0.40, none 49.2%); VBC+QMIX at 1.6M wins 100% with
     # no messages at all (full 98.4% at 0.83), so its pair lets nobody reply.
     "3s5z": (5.0, 0.03, 1e-5, 0.01, 3e-3),
-    # 2M steps (the paper's MMM budget). VBC+VDN wins 85.9% at beta 0.15 (full communication
-    # 16.4% at 0.83, none 28.1%: only the filtered messages help); VBC+QMIX 100% at 0.008 (full
-    # 96.1% at 0.59, none 98.4%). The SC2 delta2 0.002 let almost no VBC+VDN agent reply.
-    "MMM": (5.0, 0.06, 1e-4, 0.06, 1e-4),
+    # 2M steps (the paper's MMM budget), both pairs tuned under StarCraft II's idle rule
+    # (results/tuning/MMM_*_sc2_rule.csv). VBC+VDN wins 99.2% at beta 0.034 (full communication
+    # 93.8% at 0.66, none 95.3%; the SMAClite-rule pair 0.06 / 1e-4 98.4% at 0.053). VBC+QMIX wins
+    # 88.3% with no messages and 0% with all of them (the SMAClite-rule pair: 36.7% at 0.081),
+    # so its pair lets nobody reply. Under SMAClite's rule VBC+VDN needed the filtered messages
+    # (85.9% at 0.15, full 16.4%, none 28.1%).
+    "MMM": (5.0, 0.03, 1e-4, 0.01, 1e-2),
     # Tuned here: Q values lie in [0, 1]; the scout's message varies by ~0.02, the guessers' by ~0.0005.
     "signal": (0.5, 0.5, 0.01, 0.5, 0.01),
 }
