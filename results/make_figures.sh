@@ -13,7 +13,7 @@ $curves --envs "${combat[@]}" --metric return --out results/return
 $curves --envs "${combat[@]}" --metric beta --out results/beta_curves
 $curves --envs navigation --metric distance --out results/navigation_distance
 # The runs made since the default became StarCraft II's idle rule (one seed each).
-python eval/plot_curves.py --runs results/runs_auto_acquire --smooth 5 --envs 3s_vs_4z 2s3z 6h_vs_8z 6z_vs_24zerg \
+python eval/plot_curves.py --runs results/runs_auto_acquire --smooth 5 --envs 3s_vs_4z 2s3z MMM 6h_vs_8z 6z_vs_24zerg \
   --out results/win_rate_sc2_rule
 python eval/beta_table.py $runs --envs "${combat[@]}" --out results/beta_table
 python eval/claims.py $runs --envs "${combat[@]}" --out results/claims  # each of the paper's claims, Welch-tested
