@@ -107,6 +107,18 @@ def _fits(pathable, x, y, r):
 
 
 @njit(cache=True)
+def units_fit(pathable, positions, radius):
+    """``_fits`` over arrays, for start positions and checks: positions [n, U, 2] (x, y), radius [U]
+    -> bool [n, U]."""
+    n, n_units = positions.shape[0], positions.shape[1]
+    fits = np.empty((n, n_units), dtype=np.bool_)
+    for e in range(n):
+        for u in range(n_units):
+            fits[e, u] = _fits(pathable, positions[e, u, 0], positions[e, u, 1], radius[u])
+    return fits
+
+
+@njit(cache=True)
 def _resolve_terrain(units, orders, stats, pathable, start_x, start_y):
     """Keep ground units off unpathable cells after a tick's movement: a unit that would stand on
     one keeps its start-of-tick y (sliding along x), or else its x (sliding along y), or else

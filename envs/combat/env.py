@@ -272,14 +272,8 @@ class CombatEnv:
         return pos
 
     def _fits(self, pos: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """core._fits over arrays: [n, U, 2] positions, [U] radii -> bool [n, U]."""
-        h, w = self.pathable.shape
-        fits = np.ones(pos.shape[:-1], dtype=bool)
-        for dx, dy in ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)):
-            ix = np.clip(np.floor(pos[..., 0] + dx * radius).astype(int), 0, w - 1)
-            iy = np.clip(np.floor(pos[..., 1] + dy * radius).astype(int), 0, h - 1)
-            fits &= self.pathable[iy, ix]
-        return fits
+        """Whether ground units of these radii [U] can stand at positions [n, U, 2]: bool [n, U]."""
+        return core.units_fit(self.pathable, np.ascontiguousarray(pos, dtype=np.float64), radius)
 
     # ------------------------------------------------------------------ actions
     def action_name(self, action: int, agent: int = 0) -> str:
