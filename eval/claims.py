@@ -33,7 +33,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import Run, final_value, find_runs, group, label, write_table  # noqa: E402
+from eval.runs import final_values, find_runs, group, label, write_table  # noqa: E402
 
 COMMUNICATING = ("vbc_vdn", "vbc_qmix", "fc", "schednet")
 SILENT = ("vdn", "qmix")
@@ -75,10 +75,6 @@ def verdict(difference: float, p: float, alpha: float) -> str:
     return "fails" if significant else "leans against"
 
 
-def end_values(runs: list[Run], metric: str, last: int, budget: float) -> np.ndarray:
-    return np.array([final_value(r, metric, last, budget) for r in runs])
-
-
 def compare(env: str, claim: str, name_a: str, a: np.ndarray, name_b: str, b: np.ndarray, alpha: float) -> dict:
     difference = float(a.mean() - b.mean())
     p = welch_p(a, b)
@@ -101,38 +97,38 @@ def claims(args: ClaimsArgs) -> list[dict]:
         raise ValueError(f"metric {args.metric!r} is not in the metrics.csv of {missing[0]}")
     rows = []
     for env, by_method in group(runs, args.envs).items():
-        first = len(rows)
+        env_rows = []
         budget = min(r.env_steps for method_runs in by_method.values() for r in method_runs)
-        ends = {m: end_values(rs, args.metric, args.last, budget) for m, rs in by_method.items()}
-        betas = {m: end_values(rs, "beta", args.last, budget) for m, rs in by_method.items()}
+        ends = {m: final_values(rs, args.metric, args.last, budget) for m, rs in by_method.items()}
+        betas = {m: final_values(rs, "beta", args.last, budget) for m, rs in by_method.items()}
         talking = [m for m in COMMUNICATING if m in ends]
         silent = [m for m in SILENT if m in ends]
         for a in talking:
             for b in silent:
-                rows.append(compare(env, "1 communication helps", a, ends[a], b, ends[b], args.alpha))
+                env_rows.append(compare(env, "1 communication helps", a, ends[a], b, ends[b], args.alpha))
         if talking and silent:
-            rows.append(compare(env, "1 communication helps", "+".join(talking),
-                                np.concatenate([ends[m] for m in talking]), "+".join(silent),
-                                np.concatenate([ends[m] for m in silent]), args.alpha))
+            env_rows.append(compare(env, "1 communication helps", "+".join(talking),
+                                    np.concatenate([ends[m] for m in talking]), "+".join(silent),
+                                    np.concatenate([ends[m] for m in silent]), args.alpha))
         for a in VBC:
             if a in ends and "schednet" in ends:
-                rows.append(compare(env, "2 VBC beats SchedNet", a, ends[a], "schednet", ends["schednet"], args.alpha))
+                env_rows.append(compare(env, "2 VBC beats SchedNet", a, ends[a], "schednet", ends["schednet"],
+                                        args.alpha))
         for a in VBC:
             if a in ends and "fc" in ends:
                 row = compare(env, "3 VBC matches FC", a, ends[a], "fc", ends["fc"], args.alpha)
                 row["verdict"] = "fails" if row["verdict"] == "fails" else "holds"  # only a significant shortfall
                 row["beta_a"], row["beta_b"] = float(betas[a].mean()), float(betas["fc"].mean())
-                rows.append(row)
+                env_rows.append(row)
         for a in VBC:
             if a in betas and "schednet" in betas:
                 vbc_beta, sched_beta = float(betas[a].mean()), float(betas["schednet"].mean())
                 ratio = sched_beta / vbc_beta if vbc_beta > 0 else math.inf
-                rows.append({"env": env, "claim": "4 beta 2-10x below SchedNet's", "a": a, "b": "schednet",
-                             "beta_a": vbc_beta, "beta_b": sched_beta, "ratio": ratio,
-                             "seeds_a": len(betas[a]), "seeds_b": len(betas["schednet"]),
-                             "verdict": "holds" if ratio >= 2 else "fails"})
-        for row in rows[first:]:
-            row["env_steps"] = budget
+                env_rows.append({"env": env, "claim": "4 beta 2-10x below SchedNet's", "a": a, "b": "schednet",
+                                 "beta_a": vbc_beta, "beta_b": sched_beta, "ratio": ratio,
+                                 "seeds_a": len(betas[a]), "seeds_b": len(betas["schednet"]),
+                                 "verdict": "holds" if ratio >= 2 else "fails"})
+        rows += [{**row, "env_steps": budget} for row in env_rows]
     return rows
 
 

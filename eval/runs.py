@@ -190,6 +190,11 @@ def final_value(run: Run, metric: str, last: int, up_to: float = math.inf) -> fl
     return float(np.mean(values[-last:])) if len(values) else float("nan")
 
 
+def final_values(runs: list[Run], metric: str, last: int, up_to: float = math.inf) -> np.ndarray:
+    """``final_value`` of each run, as an array."""
+    return np.array([final_value(r, metric, last, up_to) for r in runs])
+
+
 def group(runs: list[Run], env_order: tuple[str, ...] | list[str] = ()) -> dict[str, dict[str, list[Run]]]:
     """runs by env (in ``env_order`` where given, the rest after it), then by method (orders kept)."""
     grouped: dict[str, dict[str, list[Run]]] = {}
@@ -212,7 +217,7 @@ def summarize(runs: list[Run], metrics: tuple[str, ...], last: int, env_order: t
             end = min(r.env_steps for r in method_runs)
             row = {"env": env, "method": method, "seeds": len(method_runs), "env_steps": end}
             for metric in metrics:
-                mean, _, high = mean_ci(np.array([final_value(r, metric, last, end) for r in method_runs]))
+                mean, _, high = mean_ci(final_values(method_runs, metric, last, end))
                 row[metric], row[f"{metric}_ci"] = float(mean), float(high - mean)
             rows.append(row)
     return rows
