@@ -56,6 +56,8 @@ class TradeoffArgs:
     """seed of the test battles"""
     tolerance: float | None = None
     """win-rate shortfall from the best setting still accepted for less talk (default: one standard error)"""
+    env_kwargs: str = "{}"
+    """env options as JSON that replace the run's own, e.g. '{"terrain": false}' to sweep on an open map"""
 
 
 def pareto_front(win_rate: np.ndarray, beta: np.ndarray) -> np.ndarray:
@@ -104,7 +106,7 @@ def sweep(args: TradeoffArgs) -> tuple[list[dict], vbc.Args]:
         grids.append(((run_args.delta1,), (run_args.delta2,)))  # the run's own thresholds, if not in the grid
     for d1s, d2s in grids:
         rows += evaluate_settings(EvalArgs(checkpoint=args.checkpoint, delta1=tuple(d1s), delta2=tuple(d2s),
-                                           episodes=args.episodes, seed=args.seed))
+                                           episodes=args.episodes, seed=args.seed, env_kwargs=args.env_kwargs))
     front = pareto_front(np.array([r["win_rate"] for r in rows]), np.array([r["beta"] for r in rows]))
     own = (run_args.delta1, run_args.delta2)
     rows = [{"delta1": r["delta1"], "delta2": r["delta2"], "win_rate": r["win_rate"], "return": r["return"],

@@ -353,6 +353,15 @@ def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, t
         tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], tolerance=-0.1))
 
 
+def test_tradeoff_sweeps_on_other_env_options_when_asked(models):
+    # One step per battle: nobody can win, whatever is said.
+    rows, _ = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1,), delta2=(1e-3,),
+                                                   episodes=4, env_kwargs='{"episode_limit": 1}'))
+    assert len(rows) == 4 and all(r["win_rate"] == 0.0 for r in rows)
+    with pytest.raises(ValueError, match="unknown option 'terain' for env '3m'"):
+        tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], env_kwargs='{"terain": false}'))
+
+
 def test_rows_with_other_keys_share_one_csv(tmp_path):
     write_rows([{"env": "navigation", "distance": 0.4}, {"env": "predator_prey", "catches": 3.0}],
                str(tmp_path / "t.csv"))
