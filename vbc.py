@@ -47,9 +47,9 @@ from tqdm import tqdm
 import envs
 from wrappers.comm_counter import CommCounter
 
-# 2 since combat battles default to StarCraft II's idle rule (auto_acquire); format-1 runs ran
-# under SMAClite's and keep it when loaded (upgrade_checkpoint).
-CHECKPOINT_FORMAT = 2
+# 2 since combat battles default to StarCraft II's idle rule (auto_acquire), 3 since they default
+# to the maps' terrain; older runs keep what they ran with when loaded (upgrade_checkpoint).
+CHECKPOINT_FORMAT = 3
 
 
 @dataclass
@@ -140,7 +140,9 @@ class Args:
 # there. lambda is the authors' value on every SMAC map (not tuned). "authors'" thresholds are the
 # values the authors published for StarCraft II, not re-tuned here. A pair was tuned under
 # SMAClite's idle rule (idle agents stand; the simulator's default before StarCraft II's) unless
-# its comment says StarCraft II's. --lambda-var/--delta1/--delta2 override any of them.
+# its comment says StarCraft II's, and on open maps unless it says terrain (it matters on 2s3z,
+# MMM, 3s5z and 6z_vs_24zerg; battles are on it by default since the rows below 3s5z's were
+# tuned). --lambda-var/--delta1/--delta2 override any of them.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # VBC+VDN: tuned by hand under SMAClite's rule on a 4M-step model (vbc.py's default budget;
     # 97.7% at beta 0.050, full communication 95.3% at 0.97, none 89.8%) and checked under
@@ -160,7 +162,9 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # (results/runs_auto_acquire/): VBC+VDN at 1.52M steps wins 98.4% at beta 0.11 (full
     # communication 89.8% at 0.92, none 96.1%); VBC+QMIX at 440k 97.7% at 0.077 (full 96.9% at
     # 0.82, none 95.3%). The zealots hardly need to talk here; the authors' delta2 (0.023, 0.019)
-    # let nobody reply.
+    # let nobody reply. Open map: on the corridor's terrain (the default) VBC+VDN's model wins
+    # 82.8% with this pair and 89.8% silent (results/tuning/6z_vs_24zerg_vbc_vdn_terrain.csv);
+    # models trained on the terrain should re-tune this row.
     "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.01, 1e-5),
     # 2M steps, both pairs tuned under StarCraft II's idle rule (results/tuning/2s3z_*_sc2_rule.csv).
     # VBC+VDN: 71.1% at beta 0.23 (full communication 64.8% at 0.59, none 50.8%; under SMAClite's
@@ -703,18 +707,22 @@ def load_checkpoint(path: str) -> dict:
     except Exception as error:  # torch raises many kinds for a damaged file
         raise ValueError(f"checkpoint {path!r} is corrupt or not a vbc.py checkpoint "
                          f"({type(error).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") not in (1, CHECKPOINT_FORMAT):
-        raise ValueError(f"checkpoint {path!r} is not a vbc.py checkpoint of format 1 or {CHECKPOINT_FORMAT}")
+    if not isinstance(payload, dict) or payload.get("format") not in range(1, CHECKPOINT_FORMAT + 1):
+        raise ValueError(f"checkpoint {path!r} is not a vbc.py checkpoint of format 1 to {CHECKPOINT_FORMAT}")
     return upgrade_checkpoint(payload)
 
 
 def upgrade_checkpoint(payload: dict) -> dict:
-    """A format-1 payload as format 2: a combat run then had idle agents stand (SMAClite's rule),
-    the default since is StarCraft II's, so its settings now say auto_acquire false explicitly."""
-    if payload["format"] == 1:
+    """An older payload as the current format, its battles unchanged: the combat defaults it ran
+    under are written into its env options. Format 1 had idle agents stand (SMAClite's rule; the
+    default since is StarCraft II's), formats 1 and 2 had open maps (the default since is the
+    maps' terrain, which only some maps have)."""
+    if payload["format"] < CHECKPOINT_FORMAT:
         env_kwargs = parse_env_kwargs(payload["args"].get("env_kwargs", "{}"))
-        if payload["env"] in envs.combat_names():
+        if payload["format"] == 1 and payload["env"] in envs.combat_names():
             env_kwargs.setdefault("auto_acquire", False)
+        if payload["env"] in envs.terrain_names():
+            env_kwargs.setdefault("terrain", False)
         payload["args"] = {**payload["args"], "env_kwargs": json.dumps(env_kwargs)}
         payload["format"] = CHECKPOINT_FORMAT
     return payload

@@ -14,7 +14,7 @@ import importlib
 import inspect
 from typing import Any
 
-from envs.combat import ALIASES, SCENARIOS, CombatEnv
+from envs.combat import ALIASES, SCENARIOS, CombatEnv, get_scenario
 from envs.signal import SignalEnv
 
 
@@ -69,6 +69,11 @@ def names() -> list[str]:
 def combat_names() -> list[str]:
     """The names of the combat scenarios (aliases included): what envs.combat simulates."""
     return list(SCENARIOS) + list(ALIASES)
+
+
+def terrain_names() -> list[str]:
+    """The combat scenarios (aliases included) whose map has terrain: where the ``terrain`` option matters."""
+    return [name for name in combat_names() if get_scenario(name).terrain]
 
 
 def canonical_name(name: str) -> str:

@@ -47,7 +47,7 @@ class EvalArgs:
     seed: int = 12345
     """seed of the evaluation battles"""
     env_kwargs: str = "{}"
-    """env options as JSON that replace the run's own, e.g. '{"terrain": true}' to play a model on the map's terrain"""
+    """env options as JSON that replace the run's own, e.g. '{"terrain": false}' to play a model on an open map"""
     cuda: bool = False
     """run the network on the GPU when one is available"""
 

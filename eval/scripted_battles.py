@@ -42,8 +42,8 @@ class ScriptedArgs:
     """the scripted team: attack the nearest enemy (envs.combat.scripted), or stop every step"""
     auto_acquire: bool = True
     """idle agents attack what comes near (StarCraft II's rule, the default); off: they stand (SMAClite's)"""
-    terrain: bool = False
-    """play on the scenarios' terrain (SMAClite's pathable cells of the SMAC maps); off: open maps"""
+    terrain: bool = True
+    """play on the scenarios' terrain (SMAClite's pathable cells of the SMAC maps, the default); off: open maps"""
     episodes: int = 256
     """battles per scenario (played at once, one batch)"""
     seed: int = 12345
@@ -53,7 +53,7 @@ class ScriptedArgs:
 
 
 def play(scenario: str, episodes: int, seed: int, team: str = "attack_nearest",
-         auto_acquire: bool = True, terrain: bool = False) -> dict[str, float]:
+         auto_acquire: bool = True, terrain: bool = True) -> dict[str, float]:
     """The first battle of each of ``episodes`` parallel battles, played by the scripted team."""
     env = envs.make(scenario, num_envs=episodes, seed=seed, auto_acquire=auto_acquire, terrain=terrain)
     _, _, avail = env.reset(seed=seed)
@@ -78,12 +78,12 @@ def play(scenario: str, episodes: int, seed: int, team: str = "attack_nearest",
 
 
 def markdown(rows: list[dict], episodes: int, team: str = "attack_nearest", auto_acquire: bool = True,
-             terrain: bool = False) -> str:
+             terrain: bool = True) -> str:
     who = "Scripted attack-nearest team" if team == "attack_nearest" else "A team that only stops"
     flags = ((" --team stop" if team == "stop" else "") + ("" if auto_acquire else " --no-auto-acquire")
-             + (" --terrain" if terrain else ""))
+             + ("" if terrain else " --no-terrain"))
     rule = (", idle agents fighting what comes near (StarCraft II's rule)" if auto_acquire
-            else ", idle agents standing (SMAClite's rule)") + (", on the maps' terrain" if terrain else "")
+            else ", idle agents standing (SMAClite's rule)") + ("" if terrain else ", on open maps")
     lines = [f"{who}{rule}, {episodes} battles per scenario (`eval/scripted_battles.py{flags}`).", "",
              "| scenario | win rate | return | enemies killed | allies lost | episode length |",
              "|---|---|---|---|---|---|"]

@@ -17,9 +17,12 @@ STOP, NO_OP, MOVE_EAST = core.STOP, core.NO_OP, core.MOVE_EAST
 FAR = (30.0, 30.0)  # a corner far from the action at (4, 4)
 
 
-def battle(scenario: str, keep: list[int], auto_acquire: bool = False, **kwargs) -> CombatEnv:
-    """A one-battle env in which only the unit slots in ``keep`` are alive."""
-    env = CombatEnv(scenario, num_envs=1, seed=0, start_jitter=0.0, auto_acquire=auto_acquire, **kwargs)
+def battle(scenario: str, keep: list[int], auto_acquire: bool = False, terrain: bool = False,
+           **kwargs) -> CombatEnv:
+    """A one-battle env in which only the unit slots in ``keep`` are alive. On an open map unless
+    asked: these tests place units by hand where a map's cliffs may be."""
+    env = CombatEnv(scenario, num_envs=1, seed=0, start_jitter=0.0, auto_acquire=auto_acquire, terrain=terrain,
+                    **kwargs)
     for u in range(env.n_units):
         if u not in keep:
             env.set_unit(0, u, hp=0.0, shield=0.0)
@@ -246,9 +249,9 @@ def test_units_stay_inside_the_map():
 # --------------------------------------------------------------------------- terrain
 
 def test_simple_and_corridor_terrain_cells():
-    band = CombatEnv("2s3z", num_envs=1, terrain=True).pathable  # [y, x]
+    band = CombatEnv("2s3z", num_envs=1).pathable  # [y, x]; terrain is on by default
     assert band.shape == (32, 32) and band[8:24].all() and not band[:8].any() and not band[24:].any()
-    assert CombatEnv("2s3z", num_envs=1).pathable.all()  # terrain off (the default): an open map
+    assert CombatEnv("2s3z", num_envs=1, terrain=False).pathable.all()  # terrain off: an open map
     corridor = CombatEnv("6z_vs_24zerg", num_envs=1, terrain=True).pathable
     # The neck: rows y = 12 and 13 share only the cells x = 11..14.
     assert np.flatnonzero(corridor[12] & corridor[13]).tolist() == [11, 12, 13, 14]

@@ -68,7 +68,7 @@ def test_frame_size_follows_pixels_per_unit(env):
 
 
 def test_terrain_cliffs_are_drawn_where_the_map_has_them():
-    open_map = CombatEnv("2s3z", seed=0, render_mode="rgb_array").render()
+    open_map = CombatEnv("2s3z", seed=0, render_mode="rgb_array", terrain=False).render()
     assert count(open_map, R.CLIFF, (0, 32 * PPU), (0, 32 * PPU)) == 0
     env = CombatEnv("2s3z", seed=0, render_mode="rgb_array", terrain=True)
     frame = env.render()

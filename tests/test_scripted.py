@@ -83,3 +83,5 @@ def test_a_team_that_only_stops_wins_only_where_idle_agents_fight_back():
     assert fights_back["win_rate"] > 0.1 and fights_back["enemies_killed"] > 15  # SC2's: the zealots hold and fight
     assert "only stops, idle agents fighting" in markdown([fights_back], 64, team="stop")
     assert "--no-auto-acquire" in markdown([idle], 64, team="stop", auto_acquire=False)
+    open_map = markdown([idle], 64, terrain=False)
+    assert "on open maps" in open_map and "--no-terrain" in open_map

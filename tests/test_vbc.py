@@ -393,8 +393,25 @@ def test_a_run_saved_before_the_idle_rule_changed_keeps_smaclites_rule(tmp_path)
     torch.save(signal_game, checkpoint)  # not a battle: nothing to keep
     assert vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"] == "{}"
     torch.save({**payload, "format": 99}, checkpoint)
-    with pytest.raises(ValueError, match="is not a vbc.py checkpoint of format 1 or 2"):
+    with pytest.raises(ValueError, match="is not a vbc.py checkpoint of format 1 to 3"):
         vbc.load_checkpoint(checkpoint)
+
+
+def test_a_run_saved_before_terrain_became_the_default_keeps_an_open_map(tmp_path):
+    run_dir = short_run(tmp_path, total_timesteps=200)
+    checkpoint = os.path.join(run_dir, "checkpoint.pt")
+    payload = torch.load(checkpoint, weights_only=False)
+    # Formats 1 and 2 had open maps; on a map with terrain the loaded run says terrain false, ...
+    for old_format, expected in ((2, {"terrain": False}), (1, {"auto_acquire": False, "terrain": False})):
+        torch.save({**payload, "env": "2s3z", "format": old_format, "args": {**payload["args"], "env": "2s3z"}},
+                   checkpoint)
+        assert json.loads(vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"]) == expected
+    # ... on an open map nothing changes, so its runs keep their names; a run's own choice stays.
+    torch.save({**payload, "format": 2}, checkpoint)
+    assert json.loads(vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"]) == {}
+    chosen = {**payload["args"], "env": "2s3z", "env_kwargs": json.dumps({"terrain": True})}
+    torch.save({**payload, "env": "2s3z", "format": 2, "args": chosen}, checkpoint)
+    assert json.loads(vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"]) == {"terrain": True}
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path):

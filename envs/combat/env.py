@@ -50,10 +50,11 @@ class CombatEnv:
     its target, attacks what comes within its scan range or attacks it, healers heal, chosen as
     the built-in AI chooses, and stays put otherwise; False, SMAClite's: it stands idle until told
     otherwise. Runs saved before this default changed ran with False and keep it: vbc.py's
-    checkpoint format 1), ``terrain`` (False: an open map; True: the scenario's terrain, SMAClite's
-    pathable cells of the SMAC map, where it has any: ground units cannot enter the other cells, a
-    move towards one is unavailable as in SMAC, and units spawned onto one are moved towards
-    their team's start point until they stand clear).
+    checkpoint format 1), ``terrain`` (True: the scenario's terrain, SMAClite's pathable cells of
+    the SMAC map, where it has any: ground units cannot enter the other cells, a move towards one
+    is unavailable as in SMAC, and units spawned onto one are moved towards their team's start
+    point until they stand clear; False: an open map. Runs on terrain maps saved before this
+    default changed ran with False and keep it: vbc.py's checkpoint formats 1 and 2).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1 / (core.TICK * core.TICKS_PER_STEP)}
@@ -72,7 +73,7 @@ class CombatEnv:
         render_mode: str | None = None,
         autoreset: bool = True,
         auto_acquire: bool = True,
-        terrain: bool = False,
+        terrain: bool = True,
     ) -> None:
         self.scenario: Scenario = get_scenario(scenario)
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:

@@ -3,8 +3,8 @@
 The paper's six StarCraft II micromanagement battles plus small ones for fast tests.
 Episode limits default to the paper's (Table 1 of its appendix). Map size, start points, the
 point the built-in AI attack-moves to and the terrain follow SMAClite's versions of the SMAC
-maps. Terrain is which cells of one map unit ground units may stand on; it applies where the
-env's ``terrain`` option is on (off by default: every map is then an open, bounded rectangle).
+maps. Terrain is which cells of one map unit ground units may stand on; it applies while the
+env's ``terrain`` option is on (the default; off, every map is an open, bounded rectangle).
 
 Adding a scenario is adding one entry to ``SCENARIOS``.
 """
