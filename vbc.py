@@ -635,8 +635,10 @@ def env_metrics(result: dict[str, float]) -> dict[str, float]:
 
 # ----------------------------------------------------------------------------- runs: folders, checkpoints
 
-METRIC_FIELDS = ["env_steps", "episodes", "win_rate", "return", "beta", "td_loss", "var_loss", "epsilon",
-                 "wall_time", "steps_per_second"]
+# win_rate, return and beta are the greedy test battles'; train_win_rate and train_return those of
+# the training episodes finished since the previous row (epsilon-greedy, talking as in training).
+METRIC_FIELDS = ["env_steps", "episodes", "win_rate", "return", "beta", "train_win_rate", "train_return", "td_loss",
+                 "var_loss", "epsilon", "wall_time", "steps_per_second"]
 
 
 def write_metrics_row(path: str, row: dict[str, float]) -> None:
@@ -655,17 +657,21 @@ def write_metrics_row(path: str, row: dict[str, float]) -> None:
         writer.writerow([row.get(k, float("nan")) for k in fields])
 
 
-def drop_metrics_after(path: str, env_steps: int) -> None:
-    """Keep metrics.csv's rows up to ``env_steps``: a run killed between writing an evaluation's
-    row and saving its checkpoint resumes from the earlier checkpoint and would repeat the row."""
+def restore_metrics(path: str, env_steps: int) -> None:
+    """metrics.csv of a resumed run: its rows up to ``env_steps`` (a run killed between writing an
+    evaluation's row and saving its checkpoint resumes from the earlier checkpoint and would repeat
+    the row), and every column of METRIC_FIELDS (a run begun by an older vbc.py lacks the newer
+    ones; its earlier rows get nan there)."""
     if not os.path.exists(path):
         return
     with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    kept = rows[:1] + [r for r in rows[1:] if r and float(r[0]) <= env_steps]
-    if len(kept) < len(rows):
+        header, *rows = list(csv.reader(f))
+    kept = [r for r in rows if r and float(r[0]) <= env_steps]
+    fields = METRIC_FIELDS + [k for k in header if k not in METRIC_FIELDS]
+    if len(kept) < len(rows) or fields != header:
+        kept = [[dict(zip(header, r, strict=True)).get(k, "nan") for k in fields] for r in kept]
         with open(path + ".tmp", "w", newline="") as f:
-            csv.writer(f).writerows(kept)
+            csv.writer(f).writerows([fields, *kept])
         os.replace(path + ".tmp", path)
 
 
@@ -862,7 +868,7 @@ def train(args: Args) -> str:
     model_path = os.path.join(run_dir, "model.pt")
     metrics_path = os.path.join(run_dir, "metrics.csv")
     if resumed is not None:
-        drop_metrics_after(metrics_path, progress["env_steps"])
+        restore_metrics(metrics_path, progress["env_steps"])
 
     from torch.utils.tensorboard import SummaryWriter  # imported here: slow to import, only for runs
 
@@ -882,6 +888,7 @@ def train(args: Args) -> str:
     h = torch.zeros(E * N, args.hidden_dim, device=device)
     last = np.zeros((E, N), dtype=np.int64)
     episode_steps: list[list[tuple]] = [[] for _ in range(E)]
+    finished_training = {"episodes": 0, "won": 0, "return": 0.0}  # since the last evaluation
     session_start, wall_before, start_steps = time.perf_counter(), progress["wall_time"], progress["env_steps"]
     print(f"run folder: {run_dir}", flush=True)
     bar = tqdm(total=args.total_timesteps, initial=progress["env_steps"], unit="step", dynamic_ncols=True,
@@ -892,8 +899,12 @@ def train(args: Args) -> str:
         session = time.perf_counter() - session_start
         wall = wall_before + session
         sps = (progress["env_steps"] - start_steps) / max(session, 1e-9)
+        n_train = finished_training["episodes"]
         row = {"env_steps": progress["env_steps"], "episodes": progress["episodes"], "win_rate": result["win_rate"],
-               "return": result["return"], "beta": result["beta"], "td_loss": progress["td_loss"],
+               "return": result["return"], "beta": result["beta"],
+               "train_win_rate": finished_training["won"] / n_train if n_train else float("nan"),
+               "train_return": finished_training["return"] / n_train if n_train else float("nan"),
+               "td_loss": progress["td_loss"],
                "var_loss": progress["var_loss"], "epsilon": epsilon_at(args, progress["env_steps"]),
                "wall_time": wall, "steps_per_second": sps}
         own = env_metrics(result)
@@ -902,8 +913,9 @@ def train(args: Args) -> str:
             writer.add_scalar(f"charts/{k}", v, progress["env_steps"])
         bar.write(f"step {progress['env_steps']:>9,}  episodes {progress['episodes']:>6,}  "
                   f"win {result['win_rate']:6.1%}  return {result['return']:5.2f}  beta {result['beta']:.3f}  "
-                  f"td {progress['td_loss']:.4f}  eps {row['epsilon']:.3f}  {sps:,.0f} steps/s"
-                  + "".join(f"  {k} {v:.3f}" for k, v in own.items()))
+                  f"(training {row['train_win_rate']:6.1%})  td {progress['td_loss']:.4f}  eps {row['epsilon']:.3f}  "
+                  f"{sps:,.0f} steps/s" + "".join(f"  {k} {v:.3f}" for k, v in own.items()))
+        finished_training.update({"episodes": 0, "won": 0, "return": 0.0})
         progress["last_eval"] = progress["env_steps"]
         progress["wall_time"] = wall
         if args.save_model:
@@ -922,7 +934,11 @@ def train(args: Args) -> str:
         for e in range(E):
             episode_steps[e].append((obs[e], state[e], avail[e], actions[e], reward[e]))
         for e in np.flatnonzero(done):
-            buffer.add(finished_episode(episode_steps[e], info, e))
+            episode = finished_episode(episode_steps[e], info, e)
+            buffer.add(episode)
+            finished_training["episodes"] += 1
+            finished_training["won"] += int(info["won"][e])
+            finished_training["return"] += float(episode["reward"].sum())
             episode_steps[e] = []
         obs, state, avail = next_obs, next_state, next_avail
         last = np.where(done[:, None], 0, actions)

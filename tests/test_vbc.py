@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -296,6 +297,10 @@ def test_a_run_leaves_its_folder_behind(tmp_path):
     assert set(rows[0]) == set(vbc.METRIC_FIELDS)
     for r in rows:
         assert 0.0 <= float(r["win_rate"]) <= 1.0 and 0.0 <= float(r["beta"]) <= 1.0
+    # The training episodes' own scores: none finished before the first evaluation, then their mean.
+    assert math.isnan(float(rows[0]["train_win_rate"])) and math.isnan(float(rows[0]["train_return"]))
+    for r in rows[1:]:
+        assert 0.0 <= float(r["train_win_rate"]) <= 1.0 and float(r["train_return"]) > 0.0
     saved = json.load(open(os.path.join(run_dir, "args.json")))
     assert saved["env"] == "3m" and saved["lambda_var"] == vbc.FALLBACK_DEFAULTS[0]
     assert any(f.startswith("events.out.tfevents") for f in os.listdir(run_dir))
@@ -377,6 +382,23 @@ def test_resume_drops_the_row_of_an_evaluation_whose_checkpoint_was_not_saved(tm
     events.Reload()
     logged = [(e.step, e.value) for e in events.Scalars("charts/win_rate")]
     assert logged == [(int(r["env_steps"]), pytest.approx(float(r["win_rate"]))) for r in rows]
+
+
+def test_a_resumed_metrics_file_loses_rows_after_the_checkpoint_and_gains_newer_columns(tmp_path):
+    path = str(tmp_path / "metrics.csv")
+    old_fields = ["env_steps", "episodes", "win_rate", "return", "beta", "td_loss", "var_loss", "epsilon",
+                  "wall_time", "steps_per_second", "distance"]  # vbc.py before train_* and an env's own column
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows([old_fields, [0, 0, 0.0, 1.0, 0.5, "nan", "nan", 1.0, 1.0, 0.0, 3.0],
+                                 [200, 9, 0.5, 2.0, 0.4, 0.1, 0.01, 0.9, 2.0, 100.0, 2.5],
+                                 [400, 18, 0.75, 3.0, 0.3, 0.1, 0.01, 0.8, 3.0, 100.0, 2.0]])
+    vbc.restore_metrics(path, env_steps=200)  # the checkpoint was at 200: the row at 400 is repeated later
+    rows = list(csv.DictReader(open(path)))
+    assert list(rows[0]) == vbc.METRIC_FIELDS + ["distance"]
+    assert [r["env_steps"] for r in rows] == ["0", "200"] and rows[1]["distance"] == "2.5"
+    assert all(r["train_win_rate"] == r["train_return"] == "nan" for r in rows)
+    vbc.write_metrics_row(path, {**{k: 1.0 for k in vbc.METRIC_FIELDS}, "distance": 1.5})
+    assert list(csv.DictReader(open(path)))[-1]["train_return"] == "1.0"
 
 
 def test_a_run_saved_before_the_idle_rule_changed_keeps_smaclites_rule(tmp_path):
