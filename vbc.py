@@ -666,7 +666,7 @@ def restore_metrics(path: str, env_steps: int) -> None:
         return
     with open(path, newline="") as f:
         header, *rows = list(csv.reader(f))
-    kept = [r for r in rows if r and float(r[0]) <= env_steps]
+    kept = [r for r in rows if len(r) == len(header) and float(r[0]) <= env_steps]  # (a row cut by a kill: gone)
     fields = METRIC_FIELDS + [k for k in header if k not in METRIC_FIELDS]
     if len(kept) < len(rows) or fields != header:
         kept = [[dict(zip(header, r, strict=True)).get(k, "nan") for k in fields] for r in kept]

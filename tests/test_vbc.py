@@ -391,8 +391,10 @@ def test_a_resumed_metrics_file_loses_rows_after_the_checkpoint_and_gains_newer_
     with open(path, "w", newline="") as f:
         csv.writer(f).writerows([old_fields, [0, 0, 0.0, 1.0, 0.5, "nan", "nan", 1.0, 1.0, 0.0, 3.0],
                                  [200, 9, 0.5, 2.0, 0.4, 0.1, 0.01, 0.9, 2.0, 100.0, 2.5],
-                                 [400, 18, 0.75, 3.0, 0.3, 0.1, 0.01, 0.8, 3.0, 100.0, 2.0]])
-    vbc.restore_metrics(path, env_steps=200)  # the checkpoint was at 200: the row at 400 is repeated later
+                                 [400, 18, 0.75, 3.0, 0.3, 0.1, 0.01, 0.8, 3.0, 100.0, 2.0], [60]])
+    # The checkpoint was at 200: the row at 400 is made again after the resume; "60" is what a kill
+    # left of a row being written.
+    vbc.restore_metrics(path, env_steps=200)
     rows = list(csv.DictReader(open(path)))
     assert list(rows[0]) == vbc.METRIC_FIELDS + ["distance"]
     assert [r["env_steps"] for r in rows] == ["0", "200"] and rows[1]["distance"] == "2.5"
