@@ -468,8 +468,10 @@ def global_q(args: Args, local_q: torch.Tensor, messages: torch.Tensor, importan
 
 
 def compute_loss(args: Args, agent: AgentNetwork, mixer: nn.Module, target_agent: AgentNetwork,
-                 target_mixer: nn.Module, batch: dict[str, torch.Tensor], n_actions: int):
-    """TD loss of Q_tot (double Q) + lambda * sum over senders of Var(f_enc(c_i)), both masked."""
+                 target_mixer: nn.Module, batch: dict[str, torch.Tensor], n_actions: int,
+                 steps: torch.Tensor | None = None):
+    """TD loss of Q_tot (double Q) + lambda * sum over senders of Var(f_enc(c_i)), both masked and
+    averaged over the batch's real steps (or divided by ``steps``: for a batch split in parts)."""
     obs, avail, actions = batch["obs"], batch["avail"], batch["actions"]
     last = torch.cat([torch.zeros_like(actions[:, :1]), actions], dim=1)  # last action at t = 0..T
     inputs = agent_inputs(obs, last, n_actions, args)
@@ -490,11 +492,29 @@ def compute_loss(args: Args, agent: AgentNetwork, mixer: nn.Module, target_agent
     chosen = q[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)
     q_tot = mixer(chosen, batch["state"][:, :-1])
     mask = batch["mask"].float()
-    td_loss = (((q_tot - targets) ** 2) * mask).sum() / mask.sum()
+    steps = mask.sum() if steps is None else steps
+    td_loss = (((q_tot - targets) ** 2) * mask).sum() / steps
     # Variance penalty: over each living sender's message, summed over senders, averaged over steps.
     var = (message_variance(messages[:, :-1]) * alive[:, :-1]).sum(-1)
-    var_loss = (var * mask).sum() / mask.sum()
+    var_loss = (var * mask).sum() / steps
     return td_loss + args.lambda_var * var_loss, td_loss.detach(), var_loss.detach()
+
+
+FRAME_KEYS = ("obs", "state", "avail")  # a padded batch's arrays with T + 1 frames; the others have T steps
+LENGTH_GROUPS = 4  # parts a gradient step's batch is cut into by episode length (length_groups)
+
+
+def length_groups(batch: dict[str, np.ndarray], groups: int) -> list[dict[str, np.ndarray]]:
+    """A padded batch's episodes sorted by length and cut into ``groups`` parts, each trimmed to its
+    own longest episode. The loss sums over real steps, so it is the same either way, but a few long
+    episodes no longer pad all the others to their length (3s5z's random play: mean 45, max 150)."""
+    lengths = batch["mask"].sum(1)
+    order = np.argsort(lengths, kind="stable")
+    parts = []
+    for chosen in np.array_split(order, min(groups, len(order))):
+        t = int(lengths[chosen].max())
+        parts.append({k: v[chosen, : t + 1] if k in FRAME_KEYS else v[chosen, :t] for k, v in batch.items()})
+    return parts
 
 
 def make_mixer(args: Args, n_agents: int, state_dim: int) -> nn.Module:
@@ -520,11 +540,16 @@ class Learner:
         self.target_agent.load_state_dict(self.agent.state_dict())
         self.target_mixer.load_state_dict(self.mixer.state_dict())
 
-    def train_step(self, batch_np: dict[str, np.ndarray]) -> tuple[float, float]:
-        batch = {k: torch.as_tensor(v, device=self.device) for k, v in batch_np.items()}
-        batch["actions"] = batch["actions"].long()
-        loss, td, var = compute_loss(self.args, self.agent, self.mixer, self.target_agent, self.target_mixer,
-                                     batch, self.n_actions)
+    def train_step(self, batch_np: dict[str, np.ndarray], groups: int = LENGTH_GROUPS) -> tuple[float, float]:
+        """One gradient step on a padded batch, computed in ``groups`` parts of similar length."""
+        steps = torch.as_tensor(float(batch_np["mask"].sum()), device=self.device)
+        loss, td, var = 0.0, 0.0, 0.0
+        for part in length_groups(batch_np, groups):
+            batch = {k: torch.as_tensor(v, device=self.device) for k, v in part.items()}
+            batch["actions"] = batch["actions"].long()
+            part_loss, part_td, part_var = compute_loss(self.args, self.agent, self.mixer, self.target_agent,
+                                                        self.target_mixer, batch, self.n_actions, steps)
+            loss, td, var = loss + part_loss, td + part_td, var + part_var
         self.optimizer.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(self.params, self.args.grad_clip)

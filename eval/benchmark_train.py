@@ -7,7 +7,8 @@ Prints:
 - acting: env steps per second while collecting with the agent network (8 envs, full
   communication, epsilon-greedy), the way vbc.py collects, without gradient steps;
 - learning: milliseconds per gradient step (loss, backward, clip, RMSprop) at batch 32
-  episodes, VDN and QMIX, on episodes collected by random play;
+  episodes, VDN and QMIX, on episodes collected by random play, as vbc.py computes it (the batch
+  in parts of similar episode length) and padded as one batch, and their ratio;
 - the recurrent part two ways on the same batch: the GRU over whole sequences in one call
   (what vbc.py does, possible because the GRU does not depend on the messages) against a
   step-by-step GRUCell unroll with the same weights, forward + backward, and their ratio.
@@ -78,7 +79,8 @@ def acting_throughput(env_name: str, seconds: float) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def gradient_step_ms(env_name: str, mixer: str, episodes: list[dict], seconds: float) -> float:
+def gradient_step_ms(env_name: str, mixer: str, episodes: list[dict], seconds: float,
+                     groups: int = vbc.LENGTH_GROUPS) -> float:
     env = envs.make(env_name)
     args = vbc.resolve_args(vbc.Args(env=env_name, mixer=mixer), env.n_agents)
     learner = vbc.Learner(args, env.n_agents, env.obs_dim, env.state_dim, env.n_actions, torch.device("cpu"))
@@ -86,7 +88,7 @@ def gradient_step_ms(env_name: str, mixer: str, episodes: list[dict], seconds: f
     for ep in episodes:
         buffer.add(ep)
     rng = np.random.default_rng(0)
-    return 1000 * time_it(lambda: learner.train_step(buffer.sample(32, rng)), seconds)
+    return 1000 * time_it(lambda: learner.train_step(buffer.sample(32, rng), groups), seconds)
 
 
 def gru_ratio(env_name: str, episodes: list[dict], seconds: float) -> tuple[float, float]:
@@ -135,8 +137,10 @@ def main() -> None:
     print(f"episodes of random play: mean length {np.mean(lengths):.1f}, max {max(lengths)}")
     print(f"acting: {acting_throughput(a.env, a.seconds):,.0f} env steps/s (8 envs, network + env)")
     for mixer in ("vdn", "qmix"):
-        print(f"learning ({mixer}): {gradient_step_ms(a.env, mixer, episodes, a.seconds):.1f} ms per gradient step "
-              f"at batch 32")
+        parts = gradient_step_ms(a.env, mixer, episodes, a.seconds)
+        whole = gradient_step_ms(a.env, mixer, episodes, a.seconds, groups=1)
+        print(f"learning ({mixer}): {parts:.1f} ms per gradient step at batch 32, in {vbc.LENGTH_GROUPS} parts by "
+              f"episode length; {whole:.1f} ms padded as one: {whole / parts:.1f}x")
     seq, step = gru_ratio(a.env, episodes, a.seconds)
     print(f"recurrent part (GRU only), forward + backward, batch 32: whole-sequence GRU {seq:.1f} ms, "
           f"GRUCell unroll {step:.1f} ms: {step / seq:.1f}x faster")

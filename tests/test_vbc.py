@@ -228,6 +228,27 @@ def test_variance_penalty_is_lambda_times_the_summed_message_variance():
     torch.testing.assert_close(var, expected.detach())
 
 
+def test_a_batch_cut_by_episode_length_gives_the_same_loss_and_gradients():
+    a, _ = loss_setup(mixer="qmix", comm="vbc", lambda_var=0.5)
+    lengths = (7, 2, 5, 1, 3, 6, 2)
+    batch = vbc.pad_episodes([episode(n, terminated=n % 2 == 1, value=0.1 * n) for n in lengths])
+    parts = vbc.length_groups(batch, 3)
+    # Sorted by length, cut in three, each part as long as its longest episode.
+    assert [p["actions"].shape[1] for p in parts] == [2, 5, 7] and [len(p["mask"]) for p in parts] == [3, 2, 2]
+    assert [p["obs"].shape[1] for p in parts] == [3, 6, 8] and sum(p["mask"].sum() for p in parts) == sum(lengths)
+    results = []
+    for groups in (1, 3):
+        _, learner = loss_setup(mixer="qmix", comm="vbc", lambda_var=0.5)  # the same initial weights
+        td, var = learner.train_step(batch, groups=groups)
+        # The gradients the step left (none for SchedNet's weight layer, unused here).
+        results.append((td, var, [p.grad.clone() for p in learner.params if p.grad is not None]))
+    assert results[1][0] == pytest.approx(results[0][0], rel=1e-5)
+    assert results[1][1] == pytest.approx(results[0][1], rel=1e-5)
+    assert any(g.abs().max() > 1e-4 for g in results[0][2])
+    for one_part, three_parts in zip(results[0][2], results[1][2], strict=True):
+        torch.testing.assert_close(three_parts, one_part, rtol=1e-4, atol=1e-7)
+
+
 def test_a_gradient_step_lowers_the_td_loss_on_a_fixed_batch():
     a, learner = loss_setup(mixer="qmix", comm="vbc", lambda_var=0.5)
     batch = vbc.pad_episodes([episode(4, terminated=True, value=v) for v in (0.1, 0.5, 0.9)])
