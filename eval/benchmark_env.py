@@ -2,6 +2,7 @@
 
     python eval/benchmark_env.py                        # every paper scenario, batch 1, 64, 1024
     python eval/benchmark_env.py --scenarios 2s3z --batch-sizes 1024 --seconds 5
+    python eval/benchmark_env.py --no-terrain           # open maps (terrain checks skipped)
 
 Prints agent-steps per second (env steps x agents) and env-steps per second for each
 scenario and batch size. Observation, state and mask building and the auto-reset of finished
@@ -29,8 +30,8 @@ def random_valid_actions(rng: np.random.Generator, avail: np.ndarray) -> np.ndar
     return np.argmax(rng.random(avail.shape) * avail, axis=-1)
 
 
-def measure(scenario: str, num_envs: int, seconds: float, seed: int = 0) -> dict[str, float]:
-    env = CombatEnv(scenario, num_envs=num_envs, seed=seed)
+def measure(scenario: str, num_envs: int, seconds: float, seed: int = 0, terrain: bool = True) -> dict[str, float]:
+    env = CombatEnv(scenario, num_envs=num_envs, seed=seed, terrain=terrain)
     rng = np.random.default_rng(seed)
     _, _, avail = env.reset(seed=seed)
     _, _, avail, _, _, _ = env.step(random_valid_actions(rng, avail))  # warm-up (compilation)
@@ -52,14 +53,16 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIOS))
     parser.add_argument("--batch-sizes", nargs="+", type=int, default=[1, 64, 1024])
     parser.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
+    parser.add_argument("--no-terrain", action="store_true", help="open maps instead of the maps' terrain")
     args = parser.parse_args()
     import numba
 
-    print(f"numba threads: {numba.get_num_threads()}, cores: {os.cpu_count()}")
+    maps = "open maps" if args.no_terrain else "the maps' terrain"
+    print(f"numba threads: {numba.get_num_threads()}, cores: {os.cpu_count()}, {maps}")
     print(f"{'scenario':<14}{'batch':>7}{'agent-steps/s':>16}{'env-steps/s':>14}{'episodes':>10}")
     for scenario in args.scenarios:
         for num_envs in args.batch_sizes:
-            r = measure(scenario, num_envs, args.seconds)
+            r = measure(scenario, num_envs, args.seconds, terrain=not args.no_terrain)
             print(f"{scenario:<14}{num_envs:>7}{r['agent_steps_per_s']:>16,.0f}{r['env_steps_per_s']:>14,.0f}"
                   f"{r['episodes']:>10,}", flush=True)
 
