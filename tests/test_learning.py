@@ -16,11 +16,13 @@ def curve(run_dir: str) -> list[dict[str, float]]:
 
 @pytest.mark.parametrize("mixer", ["vdn", "qmix"])
 def test_vdn_and_qmix_learn_a_small_battle(tmp_path, mixer):
-    run_dir = vbc.train(vbc.Args(env="3m", comm="none", mixer=mixer, total_timesteps=60_000, eval_interval=20_000,
-                                 eval_episodes=32, epsilon_anneal_steps=20_000, run_dir=str(tmp_path), seed=1))
+    # 128 test battles: with 32, one policy's return moved by 3 between evaluation seeds.
+    run_dir = vbc.train(vbc.Args(env="3m", comm="none", mixer=mixer, total_timesteps=100_000, eval_interval=20_000,
+                                 eval_episodes=128, epsilon_anneal_steps=20_000, run_dir=str(tmp_path), seed=1))
     rows = curve(run_dir)
     untrained, trained = rows[0], rows[-2:]
-    # Random-ish play returns about 3 of 20; focus-firing 3 marines return about 12.
+    # The untrained network returns about 4.7 of 20; focus-firing 3 marines return 12 and more
+    # (measured at 80k-100k steps: VDN 14.3 and 10.5, QMIX 15.1 and 16.6).
     assert max(r["return"] for r in trained) > 2 * untrained["return"]
     assert max(r["win_rate"] for r in rows[1:]) > 0.0
 
