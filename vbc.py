@@ -172,11 +172,13 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # 91.4% with no messages at all (full 89.1% at 0.87; the SMAClite-rule pair 0.01 / 1e-5 gives
     # 84.4% at 0.24), so its pair lets nobody reply.
     "2s3z": (4.0, 0.06, 3e-5, 0.01, 1e-3),
-    # Models trained with --train-every-episodes 2 (results/runs_train_every_2/; with the authors' 1
-    # gradient step per 8 episodes none won a battle in 1M steps). VBC+VDN at 1.84M steps wins 64.1%
-    # at beta 0.15 (full communication 62.5% at 0.40, none 49.2%); VBC+QMIX at 1.6M wins 100% with
-    # no messages at all (full 98.4% at 0.83), so its pair lets nobody reply.
-    "3s5z": (5.0, 0.03, 1e-5, 0.01, 3e-3),
+    # Tuned under StarCraft II's idle rule on the terrain, on models trained with
+    # --train-every-episodes 2 (results/runs_auto_acquire/3s5z__*, stopped for time: to be re-swept
+    # at 2M; results/tuning/3s5z_*_terrain.csv). VBC+VDN at 1.2M wins 81.2% at beta 0.31 (full
+    # communication 82.0% at 0.60, none 66.4%); VBC+QMIX at 1.04M 80.5% at 0.021 (full 78.9% at
+    # 0.45, none 72.7%). Under SMAClite's rule on the open map (results/runs_train_every_2/, 1.84M /
+    # 1.6M) the pairs were 0.03 / 1e-5 (64.1% at 0.15) and a silent 0.01 / 3e-3 (100%).
+    "3s5z": (5.0, 0.06, 1e-5, 0.01, 3e-5),
     # 2M steps (the paper's MMM budget), both pairs tuned under StarCraft II's idle rule
     # (results/tuning/MMM_*_sc2_rule.csv). VBC+VDN wins 99.2% at beta 0.034 (full communication
     # 93.8% at 0.66, none 95.3%; the SMAClite-rule pair 0.06 / 1e-4 98.4% at 0.053). VBC+QMIX wins
