@@ -696,7 +696,8 @@ def restore_metrics(path: str, env_steps: int) -> None:
     kept = [r for r in rows if len(r) == len(header) and float(r[0]) <= env_steps]  # (a row cut by a kill: gone)
     fields = METRIC_FIELDS + [k for k in header if k not in METRIC_FIELDS]
     if len(kept) < len(rows) or fields != header:
-        kept = [[dict(zip(header, r, strict=True)).get(k, "nan") for k in fields] for r in kept]
+        by_name = [dict(zip(header, r, strict=True)) for r in kept]
+        kept = [[row.get(k, "nan") for k in fields] for row in by_name]
         with open(path + ".tmp", "w", newline="") as f:
             csv.writer(f).writerows([fields, *kept])
         os.replace(path + ".tmp", path)

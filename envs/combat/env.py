@@ -104,9 +104,10 @@ class CombatEnv:
         self.n_actions = core.N_NON_TARGET_ACTIONS + max(self.n_enemies, self.n_agents if has_healer else 0)
         self.width, self.height = map(float, sc.map_size)
         self.pathable = sc.pathing_grid() if self.terrain else np.ones((int(self.height), int(self.width)), dtype=bool)
-        # What the kernels get: the grid, or an empty one that skips the terrain checks (open maps).
-        has_terrain = self.terrain and not self.pathable.all()
-        self._terrain_cells = self.pathable if has_terrain else np.zeros((0, 0), dtype=bool)
+        # Whether any cell is closed: open maps (and terrain off) skip every terrain check and the
+        # kernels get an empty grid instead of the pathable one.
+        self.has_terrain = bool(self.terrain and not self.pathable.all())
+        self._terrain_cells = self.pathable if self.has_terrain else np.zeros((0, 0), dtype=bool)
 
         # Feature sizes, as SMAC computes them.
         self.n_type_bits = len(sc.unit_type_names)
@@ -245,7 +246,7 @@ class CombatEnv:
         u[env_ids] = 0.0
         pos[..., 0] = np.clip(pos[..., 0], radius, self.width - radius)
         pos[..., 1] = np.clip(pos[..., 1], radius, self.height - radius)
-        if self.terrain:
+        if self.has_terrain:
             pos = self._clear_of_terrain(pos, team_start)
         u[env_ids, :, core.X] = pos[..., 0]
         u[env_ids, :, core.Y] = pos[..., 1]
@@ -266,8 +267,11 @@ class CombatEnv:
         radius = self._stats[:, core.RADIUS]
         ground = self._stats[:, core.AIR] == 0
         for fraction in np.linspace(1.0, 0.0, 21):
+            blocked = np.argwhere(ground & ~self._fits(pos, radius))
+            if len(blocked) == 0:  # (most resets: the first check)
+                break
             candidate = team_start + (pos - team_start) * fraction
-            for e, u in np.argwhere(ground & ~self._fits(pos, radius)):
+            for e, u in blocked:
                 if self._fits(candidate[e, u][None, None], radius[u:u + 1])[0, 0]:
                     pos[e, u] = candidate[e, u]
         return pos
@@ -351,7 +355,7 @@ class CombatEnv:
 
         return render_battle(self.snapshot(env_index), [t.name for t in self.unit_types],
                              (self.width, self.height), comm_pairs=comm_pairs,
-                             pathable=self.pathable if self.terrain else None)
+                             pathable=self.pathable if self.has_terrain else None)
 
     def close(self) -> None:
         """Nothing to release; present for interface symmetry with other envs."""
