@@ -141,8 +141,8 @@ class Args:
 # values the authors published for StarCraft II, not re-tuned here. A pair was tuned under
 # SMAClite's idle rule (idle agents stand; the simulator's default before StarCraft II's) unless
 # its comment says StarCraft II's, and on open maps unless it says terrain (it matters on 2s3z,
-# MMM, 3s5z and 6z_vs_24zerg; battles are on it by default since the rows below 3s5z's were
-# tuned). --lambda-var/--delta1/--delta2 override any of them.
+# MMM, 3s5z and 6z_vs_24zerg, where battles are on it by default; the 2s3z and MMM pairs were
+# tuned before that, and win the same on the terrain). --lambda-var/--delta1/--delta2 override any of them.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # VBC+VDN: tuned by hand under SMAClite's rule on a 4M-step model (vbc.py's default budget;
     # 97.7% at beta 0.050, full communication 95.3% at 0.97, none 89.8%) and checked under
@@ -158,14 +158,15 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # lets nobody reply. VBC+VDN keeps the authors' pair: under SMAClite's rule its 1M-step model
     # (results/tuning/6h_vs_8z_vbc_vdn.csv) won at most 1 battle in 128 at any setting.
     "6h_vs_8z": (1.7, 0.23, 0.1, 0.1, 1e-4),
-    # Under StarCraft II's idle rule, models trained with --train-every-episodes 2
-    # (results/runs_auto_acquire/): VBC+VDN at 1.52M steps wins 98.4% at beta 0.11 (full
-    # communication 89.8% at 0.92, none 96.1%); VBC+QMIX at 440k 97.7% at 0.077 (full 96.9% at
-    # 0.82, none 95.3%). The zealots hardly need to talk here; the authors' delta2 (0.023, 0.019)
-    # let nobody reply. Open map: on the corridor's terrain (the default) VBC+VDN's model wins
-    # 82.8% with this pair and 89.8% silent (results/tuning/6z_vs_24zerg_vbc_vdn_terrain.csv);
-    # models trained on the terrain should re-tune this row.
-    "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.01, 1e-5),
+    # Tuned under StarCraft II's idle rule on the corridor's terrain, on models trained there with
+    # --train-every-episodes 2 (results/runs_auto_acquire/6z_vs_24zerg__*__1797142045,
+    # results/tuning/6z_vs_24zerg_*_terrain.csv): VBC+VDN at 600k wins 99.2% at beta 0.10 (full
+    # communication 96.9% at 0.92, none 96.9%); VBC+QMIX at 400k 98.4% at 0.13 (full 93.0% at
+    # 0.82, none 96.1%). The corridor funnels the zerglings and the zealots learn fast (90% by
+    # 260k); every setting wins 94.5-99.2%, so the pairs matter little here. On the open map the
+    # same VBC+VDN pair was tuned at 1.52M (98.4% at 0.11) and the authors' delta2 (0.023,
+    # 0.019) let nobody reply.
+    "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.03, 1e-5),
     # 2M steps, both pairs tuned under StarCraft II's idle rule (results/tuning/2s3z_*_sc2_rule.csv).
     # VBC+VDN: 71.1% at beta 0.23 (full communication 64.8% at 0.59, none 50.8%; under SMAClite's
     # rule its model liked 0.01 / 3e-5, 71.9% at 0.043, which gives 54.7% here). VBC+QMIX wins
@@ -186,6 +187,11 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # so its pair lets nobody reply. Under SMAClite's rule VBC+VDN needed the filtered messages
     # (85.9% at 0.15, full 16.4%, none 28.1%).
     "MMM": (5.0, 0.03, 1e-4, 0.01, 1e-2),
+    # 250k steps (the grid's budget, epsilon annealed over 50k), tuned under StarCraft II's idle rule
+    # (results/tuning/3m_*_sc2_rule.csv). VBC+VDN wins 76.6% at beta 0.16 (full communication
+    # 79.7% at 0.84, none 61.7%); VBC+QMIX 95.3% at 0.49 (full 89.1% at 0.73, none 62.5%), where
+    # the fallback pair below gives 60.9% at 0.060 and 68.8% at 0.013. lambda is the fallback's.
+    "3m": (2.0, 0.1, 1e-3, 0.3, 3e-4),
     # Tuned here: Q values lie in [0, 1]; the scout's message varies by ~0.02, the guessers' by ~0.0005.
     "signal": (0.5, 0.5, 0.01, 0.5, 0.01),
 }

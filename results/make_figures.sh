@@ -16,7 +16,7 @@ $curves --envs navigation --metric distance --out results/navigation_distance
 # The runs made since the default became StarCraft II's idle rule (one seed each; those on terrain
 # maps before terrain became the default say terrain=false).
 python eval/plot_curves.py --runs results/runs_auto_acquire --smooth 5 --envs 3s_vs_4z "2s3z[terrain=false]" \
-  "MMM[terrain=false]" 3s5z 6h_vs_8z "6z_vs_24zerg[terrain=false]" --out results/win_rate_sc2_rule
+  "MMM[terrain=false]" 3s5z 6h_vs_8z "6z_vs_24zerg[terrain=false]" 6z_vs_24zerg 3m --out results/win_rate_sc2_rule
 python eval/beta_table.py $runs --envs "${combat[@]}" --out results/beta_table
 python eval/claims.py $runs --envs "${combat[@]}" --out results/claims  # each of the paper's claims, Welch-tested
 python eval/mpe_table.py $runs --out results/mpe_table

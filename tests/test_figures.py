@@ -330,9 +330,10 @@ def test_where_no_setting_wins_the_return_decides_within_its_standard_error():
 
 
 def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, tmp_path):
-    rows, run_args = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1,), delta2=(1e-3,),
+    # A grid of one setting that is not 3m's default pair (0.1 / 1e-3), so the run's own is a fourth row.
+    rows, run_args = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.2,), delta2=(5e-3,),
                                                           episodes=4))
-    assert run_args.exp_name == "vbc_vdn"
+    assert run_args.exp_name == "vbc_vdn" and (run_args.delta1, run_args.delta2) == (0.1, 1e-3)
     assert len(rows) == 4
     full = next(r for r in rows if r["delta1"] == math.inf)
     silent = next(r for r in rows if r["delta1"] == -math.inf)
@@ -344,7 +345,7 @@ def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, t
     assert len(chosen) == 1 and math.isfinite(chosen[0]["delta1"]) and math.isfinite(chosen[0]["delta2"])
     tradeoff.plot(rows, "test", str(tmp_path / "t"))
     # Own thresholds already in the grid are played once, not twice.
-    rows, _ = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1, run_args.delta1),
+    rows, _ = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.2, run_args.delta1),
                                                    delta2=(run_args.delta2,), episodes=4))
     assert len(rows) == 4 and sum(r["own"] for r in rows) == 1
     with pytest.raises(ValueError, match="the trade-off needs a VBC model"):
@@ -355,7 +356,7 @@ def test_tradeoff_sweep_includes_both_ends_and_the_runs_own_thresholds(models, t
 
 def test_tradeoff_sweeps_on_other_env_options_when_asked(models):
     # One step per battle: nobody can win, whatever is said.
-    rows, _ = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.1,), delta2=(1e-3,),
+    rows, _ = tradeoff.sweep(tradeoff.TradeoffArgs(checkpoint=models["vbc"], delta1=(0.2,), delta2=(5e-3,),
                                                    episodes=4, env_kwargs='{"episode_limit": 1}'))
     assert len(rows) == 4 and all(r["win_rate"] == 0.0 for r in rows)
     with pytest.raises(ValueError, match="unknown option 'terain' for env '3m'"):

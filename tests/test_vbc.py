@@ -265,6 +265,8 @@ def test_scenario_defaults_and_overrides():
     assert (a.lambda_var, a.delta1, a.delta2) == vbc.DEFAULTS["3s_vs_4z"][:3]
     q = vbc.resolve_args(args(env="corridor", mixer="qmix"), n_agents=6)
     assert (q.lambda_var, q.delta1, q.delta2) == (vbc.DEFAULTS["6z_vs_24zerg"][0], *vbc.DEFAULTS["6z_vs_24zerg"][3:])
+    other = vbc.resolve_args(args(env="2m_vs_1z", mixer="qmix"), n_agents=2)  # a map without a row
+    assert (other.lambda_var, other.delta1, other.delta2) == (vbc.FALLBACK_DEFAULTS[0], *vbc.FALLBACK_DEFAULTS[3:])
     o = vbc.resolve_args(args(env="3s_vs_4z", delta1=0.5, lambda_var=0.0), n_agents=3)
     assert (o.lambda_var, o.delta1) == (0.0, 0.5)
     fc = vbc.resolve_args(args(env="3s_vs_4z", comm="full"), n_agents=3)
@@ -323,7 +325,7 @@ def test_a_run_leaves_its_folder_behind(tmp_path):
     for r in rows[1:]:
         assert 0.0 <= float(r["train_win_rate"]) <= 1.0 and float(r["train_return"]) > 0.0
     saved = json.load(open(os.path.join(run_dir, "args.json")))
-    assert saved["env"] == "3m" and saved["lambda_var"] == vbc.FALLBACK_DEFAULTS[0]
+    assert saved["env"] == "3m" and saved["lambda_var"] == vbc.DEFAULTS["3m"][0]
     assert any(f.startswith("events.out.tfevents") for f in os.listdir(run_dir))
     assert os.path.isfile(os.path.join(run_dir, "checkpoint.pt"))
     assert not os.path.exists(os.path.join(run_dir, "checkpoint.pt.tmp"))
