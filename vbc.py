@@ -174,8 +174,8 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # 84.4% at 0.24), so its pair lets nobody reply.
     "2s3z": (4.0, 0.06, 3e-5, 0.01, 1e-3),
     # Tuned under StarCraft II's idle rule on the terrain, on models trained with
-    # --train-every-episodes 2 (results/runs_auto_acquire/3s5z__*, stopped for time: to be re-swept
-    # at 2M; results/tuning/3s5z_*_terrain.csv). VBC+VDN at 1.2M wins 81.2% at beta 0.31 (full
+    # --train-every-episodes 2 (results/runs_auto_acquire/3s5z__*, stopped for time;
+    # results/tuning/3s5z_*_terrain.csv). VBC+VDN at 1.2M wins 81.2% at beta 0.31 (full
     # communication 82.0% at 0.60, none 66.4%); VBC+QMIX at 1.04M 80.5% at 0.021 (full 78.9% at
     # 0.45, none 72.7%). Under SMAClite's rule on the open map (results/runs_train_every_2/, 1.84M /
     # 1.6M) the pairs were 0.03 / 1e-5 (64.1% at 0.15) and a silent 0.01 / 3e-3 (100%).
