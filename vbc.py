@@ -152,12 +152,15 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # (full 93.8% at 0.94, none 74.2%), where the pair tuned under SMAClite's rule at 4M, 0.07 /
     # 1e-4, gives 79.7% at 0.13: the best thresholds move with training.
     "3s_vs_4z": (2.0, 0.06, 3e-4, 0.03, 1e-5),
-    # VBC+QMIX tuned under StarCraft II's idle rule, on a model trained 960k steps with
-    # --train-every-episodes 2 (results/runs_auto_acquire/): 100% at beta 0.40 (full communication
-    # 93.8% at 0.81, none 57.0%; 0.06 / 3e-4 gives 97.7% at 0.12), where the authors' 0.11 / 0.03
-    # lets nobody reply. VBC+VDN keeps the authors' pair: under SMAClite's rule its 1M-step model
-    # (results/tuning/6h_vs_8z_vbc_vdn.csv) won at most 1 battle in 128 at any setting.
-    "6h_vs_8z": (1.7, 0.23, 0.1, 0.1, 1e-4),
+    # Both pairs tuned under StarCraft II's idle rule on models trained with --train-every-episodes 2
+    # (results/runs_auto_acquire/6h_vs_8z__*, results/tuning/6h_vs_8z_*_sc2_rule.csv). VBC+QMIX at
+    # 960k: 100% at beta 0.40 (full communication 93.8% at 0.81, none 57.0%; 0.06 / 3e-4 gives 97.7%
+    # at 0.12), where the authors' 0.11 / 0.03 lets nobody reply. VBC+VDN at 1.3M: 88.3% at 0.39,
+    # where full communication wins 20.3% (beta 0.99) and none 0%; the authors' 0.23 / 0.1 lets
+    # nobody reply, so its test battles during training won nothing while its training episodes
+    # (all messages, epsilon 0.05) won 62-87% from 640k steps on. Under SMAClite's rule its 1M-step
+    # model won at most 1 battle in 128 at any setting (results/tuning/6h_vs_8z_vbc_vdn.csv).
+    "6h_vs_8z": (1.7, 0.06, 1e-4, 0.1, 1e-4),
     # Tuned under StarCraft II's idle rule on the corridor's terrain, on models trained there with
     # --train-every-episodes 2 (results/runs_auto_acquire/6z_vs_24zerg__*__1797142045,
     # results/tuning/6z_vs_24zerg_*_terrain.csv): VBC+VDN at 600k wins 99.2% at beta 0.10 (full
