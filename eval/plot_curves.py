@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import textwrap
 from dataclasses import dataclass
 
 import matplotlib
@@ -121,8 +122,8 @@ def plot(rows: list[dict], metric: str, out: str, confidence: float, smooth: int
     for ax in list(axes.flat)[len(env_names):]:
         ax.set_visible(False)
     window = f", each seed averaged over its last {smooth} evaluations" if smooth > 1 else ""
-    fig.suptitle(f"{METRIC_TITLES.get(metric, metric)}: mean over seeds, {confidence:.0%} t-interval{window}",
-                 fontsize=10)
+    title = f"{METRIC_TITLES.get(metric, metric)}: mean over seeds, {confidence:.0%} t-interval{window}"
+    fig.suptitle(textwrap.fill(title, width=int(13 * 4.2 * cols)), fontsize=10)  # ~13 characters an inch
     save_figure(fig, out)
 
 

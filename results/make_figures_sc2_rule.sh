@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The figures and tables of the grid under today's defaults (results/runs_sc2_rule, made by
+# run_grid_sc2_rule.sh), into results/sc2_rule/. While the grid is under way, COMBAT names the
+# combat scenarios trained so far and MPE=0 leaves out navigation and predator-prey:
+#   COMBAT="3m" MPE=0 bash results/make_figures_sc2_rule.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+runs="--runs results/runs_sc2_rule"
+out=results/sc2_rule
+read -r -a combat <<< "${COMBAT:-3m 3s_vs_4z 2s3z}"
+mkdir -p "$out"
+curves="python eval/plot_curves.py $runs --smooth 5 --envs ${combat[*]}"
+$curves --out "$out/win_rate"
+$curves --metric return --out "$out/return"
+$curves --metric beta --out "$out/beta_curves"
+python eval/beta_table.py $runs --envs "${combat[@]}" --out "$out/beta_table"
+python eval/claims.py $runs --envs "${combat[@]}" --out "$out/claims"
+if [[ ${MPE:-1} == 1 ]]; then
+  python eval/plot_curves.py $runs --smooth 5 --envs navigation --metric distance --out "$out/navigation_distance"
+  python eval/mpe_table.py $runs --out "$out/mpe_table"
+fi
+# Single trained models: seed 1 of VBC+VDN and VBC+QMIX.
+for env in "${combat[@]}"; do
+  vdn=$(python eval/runs.py $runs "$env" vbc_vdn 1)/model.pt
+  qmix=$(python eval/runs.py $runs "$env" vbc_qmix 1)/model.pt
+  python eval/plot_beta_episode.py --models "$vdn" "$qmix" --out "$out/beta_episode_$env"
+  python eval/render_battles.py --model "$vdn" --out "$out/battle_$env"
+  python eval/tradeoff.py --checkpoint "$vdn" --out "$out/tradeoff_$env"
+done
