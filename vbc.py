@@ -165,8 +165,8 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # --train-every-episodes 2 (results/runs_auto_acquire/6z_vs_24zerg__*__1797142045,
     # results/tuning/6z_vs_24zerg_*_terrain.csv): VBC+VDN at 600k wins 99.2% at beta 0.10 (full
     # communication 96.9% at 0.92, none 96.9%); VBC+QMIX at 400k 98.4% at 0.13 (full 93.0% at
-    # 0.82, none 96.1%). The corridor funnels the zerglings and the zealots learn fast (90% by
-    # 260k); every setting wins 94.5-99.2%, so the pairs matter little here. On the open map the
+    # 0.82, none 96.1%). In the corridor the zealots learn fast (VBC+VDN 90% by 260k steps, four
+    # times sooner than in the open); every setting wins 94.5-99.2%, so the pairs matter little. On the open map the
     # same VBC+VDN pair was tuned at 1.52M (98.4% at 0.11) and the authors' delta2 (0.023,
     # 0.019) let nobody reply.
     "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.03, 1e-5),
