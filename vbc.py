@@ -142,7 +142,8 @@ class Args:
 # SMAClite's idle rule (idle agents stand; the simulator's default before StarCraft II's) unless
 # its comment says StarCraft II's, and on open maps unless it says terrain (it matters on 2s3z,
 # MMM, 3s5z and 6z_vs_24zerg, where battles are on it by default; the 2s3z and MMM pairs were
-# tuned before that, and win the same on the terrain). --lambda-var/--delta1/--delta2 override any of them.
+# tuned before that, and win the same on the terrain). --lambda-var/--delta1/--delta2 override
+# any of them.
 DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # VBC+VDN: tuned by hand under SMAClite's rule on a 4M-step model (vbc.py's default budget;
     # 97.7% at beta 0.050, full communication 95.3% at 0.97, none 89.8%) and checked under
@@ -166,9 +167,9 @@ DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
     # results/tuning/6z_vs_24zerg_*_terrain.csv): VBC+VDN at 600k wins 99.2% at beta 0.10 (full
     # communication 96.9% at 0.92, none 96.9%); VBC+QMIX at 400k 98.4% at 0.13 (full 93.0% at
     # 0.82, none 96.1%). In the corridor the zealots learn fast (VBC+VDN 90% by 260k steps, four
-    # times sooner than in the open); every setting wins 94.5-99.2%, so the pairs matter little. On the open map the
-    # same VBC+VDN pair was tuned at 1.52M (98.4% at 0.11) and the authors' delta2 (0.023,
-    # 0.019) let nobody reply.
+    # times sooner than in the open); every setting wins 94.5-99.2%, so the pairs matter little.
+    # On the open map the same VBC+VDN pair was tuned at 1.52M (98.4% at 0.11) and the authors'
+    # delta2 (0.023, 0.019) let nobody reply.
     "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.03, 1e-5),
     # 2M steps, both pairs tuned under StarCraft II's idle rule (results/tuning/2s3z_*_sc2_rule.csv).
     # VBC+VDN: 71.1% at beta 0.23 (full communication 64.8% at 0.59, none 50.8%; under SMAClite's

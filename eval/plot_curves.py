@@ -123,7 +123,7 @@ def plot(rows: list[dict], metric: str, out: str, confidence: float, smooth: int
         ax.set_visible(False)
     window = f", each seed averaged over its last {smooth} evaluations" if smooth > 1 else ""
     title = f"{METRIC_TITLES.get(metric, metric)}: mean over seeds, {confidence:.0%} t-interval{window}"
-    fig.suptitle(textwrap.fill(title, width=int(13 * 4.2 * cols)), fontsize=10)  # ~13 characters an inch
+    fig.suptitle(textwrap.fill(title, width=int(13 * fig.get_figwidth())), fontsize=10)  # ~13 characters an inch
     save_figure(fig, out)
 
 

@@ -25,14 +25,6 @@ python eval/scripted_battles.py --no-auto-acquire --no-terrain --out results/scr
 # ... and standing still where idle agents fight back (StarCraft II's rule, the default)
 python eval/scripted_battles.py --team stop --no-terrain --out results/stop_battles_auto_acquire
 # Figures of single trained models: seed 1 of VBC+VDN and VBC+QMIX of one scenario in one run folder.
-single_model_figures() {
-  local env=$1 root=$2 name=${1%%"["*} vdn qmix
-  vdn=$(python eval/runs.py --runs "$root" "$env" vbc_vdn 1)/model.pt
-  qmix=$(python eval/runs.py --runs "$root" "$env" vbc_qmix 1)/model.pt
-  python eval/plot_beta_episode.py --models "$vdn" "$qmix" --out "results/beta_episode_$name"
-  python eval/render_battles.py --model "$vdn" --out "results/battle_$name"
-  python eval/tradeoff.py --checkpoint "$vdn" --out "results/tradeoff_$name"
-}
-for env in "${combat[@]}"; do single_model_figures "$env" results/runs; done
+for env in "${combat[@]}"; do bash results/single_model_figures.sh "$env" results/runs results; done
 # 3s5z from its models trained with --train-every-episodes 2 (README, "The big maps learn ...").
-single_model_figures "3s5z[auto_acquire=false,terrain=false]" results/runs_train_every_2
+bash results/single_model_figures.sh "3s5z[auto_acquire=false,terrain=false]" results/runs_train_every_2 results

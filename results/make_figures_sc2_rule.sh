@@ -20,10 +20,4 @@ if [[ ${MPE:-1} == 1 ]]; then
   python eval/mpe_table.py $runs --out "$out/mpe_table"
 fi
 # Single trained models: seed 1 of VBC+VDN and VBC+QMIX.
-for env in "${combat[@]}"; do
-  vdn=$(python eval/runs.py $runs "$env" vbc_vdn 1)/model.pt
-  qmix=$(python eval/runs.py $runs "$env" vbc_qmix 1)/model.pt
-  python eval/plot_beta_episode.py --models "$vdn" "$qmix" --out "$out/beta_episode_$env"
-  python eval/render_battles.py --model "$vdn" --out "$out/battle_$env"
-  python eval/tradeoff.py --checkpoint "$vdn" --out "$out/tradeoff_$env"
-done
+for env in "${combat[@]}"; do bash results/single_model_figures.sh "$env" results/runs_sc2_rule "$out"; done
