@@ -2,7 +2,7 @@
 # The figures and tables of the grid under today's defaults (results/runs_sc2_rule, made by
 # run_grid_sc2_rule.sh), into results/sc2_rule/. While the grid is under way, COMBAT names the
 # combat scenarios trained so far and MPE=0 leaves out navigation and predator-prey:
-#   COMBAT="3m" MPE=0 bash results/make_figures_sc2_rule.sh
+#   COMBAT="3m" bash results/make_figures_sc2_rule.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 runs="--runs results/runs_sc2_rule"
