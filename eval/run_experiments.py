@@ -171,8 +171,9 @@ def run_grid(args: RunnerArgs) -> dict[str, list[str]]:
     # since the start (smoothing=0), not tqdm's moving average of bursts, which reads 10x too high.
     bar = tqdm(total=args.total_timesteps * len(jobs), initial=steps_reached(args, jobs), unit="step",
                dynamic_ncols=True, desc="grid", smoothing=0)
+    interrupted = False
     try:
-        while waiting or running:
+        while (waiting or running) and not STOP.requested:
             while waiting and len(running) < args.jobs:
                 job = waiting.pop(0)
                 log = open(os.path.join(log_dir, job.name + ".log"), "a")
@@ -180,7 +181,7 @@ def run_grid(args: RunnerArgs) -> dict[str, list[str]]:
                 log.flush()
                 running[job.name] = (subprocess.Popen(job.argv, stdout=log, stderr=subprocess.STDOUT,
                                                            env=environment), log)
-            time.sleep(args.poll_seconds if running else 0)
+            STOP.sleep(args.poll_seconds if running else 0)
             for name, (process, log) in list(running.items()):
                 if process.poll() is None:
                     continue
@@ -195,31 +196,49 @@ def run_grid(args: RunnerArgs) -> dict[str, list[str]]:
                             failed=len(outcome["failed"]), refresh=False)
             # Never backwards: a resumed run first drops the evaluations its checkpoint did not keep.
             bar.update(max(0, steps_reached(args, jobs) - bar.n))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Ctrl-C where main()'s handlers are not installed (run_grid as a library)
+        interrupted = True
+    if interrupted or STOP.requested:
         for process, _ in running.values():
             process.terminate()
         for process, log in running.values():
             process.wait()
             log.close()
         bar.close()
-        raise SystemExit("interrupted: the runs keep their checkpoints; the same command resumes them") from None
+        raise SystemExit("interrupted: the runs keep their checkpoints; the same command resumes them")
     bar.close()
     return outcome
 
 
-def stop_on_signal(signum: int, frame: object) -> None:
-    # Only the first signal counts: a second one (Ctrl-C pressed twice, or `timeout` passing its
-    # own on) would otherwise cut short the wait for the stopping runs and leave them orphaned.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise KeyboardInterrupt
+class StopRequest:
+    """Set by SIGINT or SIGTERM; the grid loop sees it at its next check and stops the runs.
+
+    The handler only notes the signal: an exception raised from it can land anywhere, e.g. inside
+    Popen.poll() with its wait lock taken, and then the cleanup's wait() hangs for ever. A second
+    signal (Ctrl-C twice, or `timeout` passing its own on) changes nothing, so the wait for the
+    stopping runs is never cut short."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.requested = True
+
+    def sleep(self, seconds: float) -> None:
+        """Sleep up to ``seconds``, waking within 0.1 s of a stop request."""
+        deadline = time.monotonic() + seconds
+        while not self.requested and (left := deadline - time.monotonic()) > 0:
+            time.sleep(min(left, 0.1))
+
+
+STOP = StopRequest()
 
 
 def main() -> None:
     # Ctrl-C and `kill` both stop the runs cleanly (their checkpoints stay); a shell's background
     # job would otherwise ignore SIGINT, and SIGTERM would leave the runs going without the runner.
-    signal.signal(signal.SIGINT, stop_on_signal)
-    signal.signal(signal.SIGTERM, stop_on_signal)
+    signal.signal(signal.SIGINT, STOP)
+    signal.signal(signal.SIGTERM, STOP)
     args = tyro.cli(RunnerArgs)
     try:
         outcome = run_grid(args)

@@ -192,3 +192,16 @@ def test_a_second_signal_does_not_cut_the_runners_cleanup_short(fake, tmp_path, 
     for run in started:
         with pytest.raises(ProcessLookupError):
             os.kill(run["pid"], 0)  # gone, not orphaned
+
+
+def test_a_stop_request_only_notes_the_signal_and_wakes_the_loop():
+    # The handler must not raise (an exception inside Popen.poll() can leave its lock taken and
+    # hang the cleanup); it sets a flag that the loop's sleep sees within 0.1 s.
+    stop = run_experiments.StopRequest()
+    start = time.monotonic()
+    stop.sleep(0.2)
+    assert 0.19 <= time.monotonic() - start < 1.0
+    assert stop(signal.SIGINT, None) is None and stop.requested
+    start = time.monotonic()
+    stop.sleep(30.0)
+    assert time.monotonic() - start < 0.5
