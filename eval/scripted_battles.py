@@ -83,7 +83,8 @@ def markdown(rows: list[dict], episodes: int, team: str = "attack_nearest", auto
     flags = ((" --team stop" if team == "stop" else "") + ("" if auto_acquire else " --no-auto-acquire")
              + ("" if terrain else " --no-terrain"))
     rule = (", idle agents fighting what comes near (StarCraft II's rule)" if auto_acquire
-            else ", idle agents standing (SMAClite's rule)") + ("" if terrain else ", on open maps")
+            else ", idle agents standing (SMAClite's rule)")
+    rule += ", on the maps' terrain" if terrain else ", on open maps"
     lines = [f"{who}{rule}, {episodes} battles per scenario (`eval/scripted_battles.py{flags}`).", "",
              "| scenario | win rate | return | enemies killed | allies lost | episode length |",
              "|---|---|---|---|---|---|"]

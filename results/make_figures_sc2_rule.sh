@@ -15,6 +15,8 @@ $curves --metric return --out "$out/return"
 $curves --metric beta --out "$out/beta_curves"
 python eval/beta_table.py $runs --envs "${combat[@]}" --out "$out/beta_table"
 python eval/claims.py $runs --envs "${combat[@]}" --out "$out/claims"
+# For scale: what the scripted attack-nearest team wins under the same rules.
+python eval/scripted_battles.py --envs "${combat[@]}" --out "$out/scripted_battles"
 if [[ ${MPE:-1} == 1 ]]; then
   python eval/plot_curves.py $runs --smooth 5 --envs navigation --metric distance --out "$out/navigation_distance"
   python eval/mpe_table.py $runs --out "$out/mpe_table"

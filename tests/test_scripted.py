@@ -85,3 +85,4 @@ def test_a_team_that_only_stops_wins_only_where_idle_agents_fight_back():
     assert "--no-auto-acquire" in markdown([idle], 64, team="stop", auto_acquire=False)
     open_map = markdown([idle], 64, terrain=False)
     assert "on open maps" in open_map and "--no-terrain" in open_map
+    assert "on the maps' terrain" in markdown([idle], 64) and "on open maps" not in markdown([idle], 64)
