@@ -7,7 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 runs="--runs results/runs_sc2_rule"
 out=results/sc2_rule
-read -r -a combat <<< "${COMBAT:-3m 3s_vs_4z 2s3z}"
+grid_maps=(3m 3s_vs_4z 2s3z)
+read -r -a combat <<< "${COMBAT:-${grid_maps[*]}}"
 mkdir -p "$out"
 curves="python eval/plot_curves.py $runs --smooth 5 --envs ${combat[*]}"
 $curves --out "$out/win_rate"
@@ -15,8 +16,9 @@ $curves --metric return --out "$out/return"
 $curves --metric beta --out "$out/beta_curves"
 python eval/beta_table.py $runs --envs "${combat[@]}" --out "$out/beta_table"
 python eval/claims.py $runs --envs "${combat[@]}" --out "$out/claims"
-# For scale: what the scripted attack-nearest team wins under the same rules.
-python eval/scripted_battles.py --envs "${combat[@]}" --out "$out/scripted_battles"
+# For scale: what the scripted attack-nearest team wins under the same rules; it needs no runs, so
+# it plays all the grid's maps whatever COMBAT says.
+python eval/scripted_battles.py --envs "${grid_maps[@]}" --out "$out/scripted_battles"
 if [[ ${MPE:-1} == 1 ]]; then
   python eval/plot_curves.py $runs --smooth 5 --envs navigation --metric distance --out "$out/navigation_distance"
   python eval/mpe_table.py $runs --out "$out/mpe_table"
