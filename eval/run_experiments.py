@@ -205,6 +205,7 @@ def run_grid(args: RunnerArgs) -> dict[str, list[str]]:
             process.wait()
             log.close()
         bar.close()
+        STOP.requested = False  # handled: a later run_grid in this process (a library caller) runs
         raise SystemExit("interrupted: the runs keep their checkpoints; the same command resumes them")
     bar.close()
     return outcome

@@ -205,3 +205,17 @@ def test_a_stop_request_only_notes_the_signal_and_wakes_the_loop():
     start = time.monotonic()
     stop.sleep(30.0)
     assert time.monotonic() - start < 5.0  # at once: the request came first
+
+
+def test_a_handled_stop_does_not_stop_the_next_grid(fake, monkeypatch):
+    # The stop request is module state (main() installs it as the signal handler); once a grid has
+    # stopped on it, a library caller's next run_grid in the same process must run, not stop at once.
+    runner, calls = fake
+    monkeypatch.setattr(run_experiments, "STOP", run_experiments.StopRequest())
+    run_experiments.STOP(signal.SIGINT, None)
+    with pytest.raises(SystemExit, match="interrupted"):
+        run_experiments.run_grid(runner())
+    assert not run_experiments.STOP.requested
+    outcome = run_experiments.run_grid(runner())
+    assert len(outcome["finished"]) == 4 and not outcome["failed"]
+    assert all(run.env_steps == 300 for run in find_runs(runner().run_dir))
