@@ -12,11 +12,15 @@ import csv
 import json
 import math
 import os
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 
-import envs
+# The repository root, for `python eval/runs.py` (the shell scripts' way to find a run's folder).
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import envs  # noqa: E402
 
 # The methods of the paper in the order its figures list them, with their vbc.py flags.
 METHODS: dict[str, list[str]] = {

@@ -4,6 +4,8 @@ import csv
 import json
 import math
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -61,6 +63,21 @@ def test_run_path_names_the_restart_find_runs_keeps_and_what_exists_when_none_ma
     assert run_path(str(tmp_path), "3m", "vdn", 1) == os.path.join(str(tmp_path), "3m__vdn__1__1")
     with pytest.raises(ValueError, match="no run of qmix seed 1 on 3m.*vdn seed 1"):
         run_path(str(tmp_path), "3m", "qmix", 1)
+
+
+def test_the_shell_scripts_way_to_find_a_run_works_from_a_plain_checkout(tmp_path):
+    # results/*.sh call `python eval/runs.py` with no PYTHONPATH set: it must find the repository.
+    make_run(tmp_path, "3m", "vdn", 1, [0, 100], {"win_rate": [0.0, 0.5]}, stamp=1)
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "eval", "runs.py")
+    environment = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    found = subprocess.run([sys.executable, script, "--runs", str(tmp_path), "3m", "vdn", "1"], env=environment,
+                           cwd=str(tmp_path), capture_output=True, text=True)
+    assert found.returncode == 0, found.stderr
+    assert found.stdout.strip() == os.path.join(str(tmp_path), "3m__vdn__1__1")
+    missing = subprocess.run([sys.executable, script, "--runs", str(tmp_path), "3m", "qmix", "1"], env=environment,
+                             cwd=str(tmp_path), capture_output=True, text=True)
+    assert missing.returncode != 0 and "error: no run of qmix seed 1 on 3m" in missing.stderr
+    assert "Traceback" not in missing.stderr
 
 
 def test_a_row_cut_short_by_a_killed_run_is_skipped(tmp_path):
