@@ -25,3 +25,12 @@ if [[ ${MPE:-1} == 1 ]]; then
 fi
 # Single trained models: seed 1 of VBC+VDN and VBC+QMIX.
 for env in "${combat[@]}"; do bash results/single_model_figures.sh "$env" results/runs_sc2_rule "$out"; done
+# 3s_vs_4z's seed-1 VBC+VDN did not learn the map (no setting wins 8%), so the trade-off is also
+# drawn for its seed 3, and for VBC+QMIX seed 1, whose tuned pair talks (README, claim 4).
+if [[ " ${combat[*]} " == *" 3s_vs_4z "* ]]; then
+  for method_seed in "vbc_vdn 3 _vbc_vdn_seed3" "vbc_qmix 1 _vbc_qmix"; do
+    read -r method seed suffix <<< "$method_seed"
+    model=$(python eval/runs.py --runs results/runs_sc2_rule 3s_vs_4z "$method" "$seed")/model.pt
+    python eval/tradeoff.py --checkpoint "$model" --out "$out/tradeoff_3s_vs_4z$suffix"
+  done
+fi
