@@ -18,7 +18,9 @@ has the claimed sign and p < ``--alpha``, "leans" where it has that sign but p d
 alpha, "leans against" where it has the other sign and p does not reach alpha, and "fails" where
 it has the other sign and p does. Matching FC (claim 3) cannot be shown by such a test, so it
 holds unless VBC wins significantly less than FC; its beta column says at what cost. The beta
-claim holds where the ratio is at least 2. Writes ``<out>.md`` and ``<out>.csv``.
+claim holds where the ratio is at least 2. A scenario whose runs allow no comparison (one side
+missing, as while a grid is under way) gets one row with the verdict "untestable". Writes
+``<out>.md`` and ``<out>.csv``.
 """
 
 from __future__ import annotations
@@ -128,6 +130,10 @@ def claims(args: ClaimsArgs) -> list[dict]:
                                  "beta_a": vbc_beta, "beta_b": sched_beta, "ratio": ratio,
                                  "seeds_a": len(betas[a]), "seeds_b": len(betas["schednet"]),
                                  "verdict": "holds" if ratio >= 2 else "fails"})
+        if not env_rows:  # e.g. a scenario whose grid is under way: say so rather than print nothing
+            env_rows.append({"env": env, "claim": "none testable", "a": "+".join(by_method), "b": "",
+                             "seeds_a": sum(len(rs) for rs in by_method.values()), "seeds_b": 0,
+                             "verdict": "untestable"})
         rows += [{**row, "env_steps": budget} for row in env_rows]
     return rows
 
@@ -142,6 +148,11 @@ def markdown(rows: list[dict], args: ClaimsArgs) -> str:
              f"common budget; Welch's t-test, two-sided, alpha {args.alpha})", ""]
     for env in dict.fromkeys(r["env"] for r in rows):
         env_rows = [r for r in rows if r["env"] == env]
+        if env_rows[0]["verdict"] == "untestable":
+            lines += [f"*{env}* ({env_rows[0]['env_steps']:,} steps): no claim can be tested with runs of "
+                      f"{side(env_rows[0]['a'])} only; each claim compares a method that talks with one that does not, "
+                      "or VBC with SchedNet or FC", ""]
+            continue
         lines += [f"*{env}* ({env_rows[0]['env_steps']:,} steps)", "",
                   f"| claim | comparison | {what} | p | beta | verdict |", "|---|---|---|---|---|---|"]
         for r in env_rows:

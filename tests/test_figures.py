@@ -248,6 +248,20 @@ def test_claims_are_welch_tests_on_per_seed_values_at_the_common_budget(claim_gr
     assert "10.0% vs 40.0%: 4.0x | holds |" in text
 
 
+def test_a_scenario_with_one_side_only_is_named_untestable_not_left_blank(claim_grid):
+    # While a grid is under way a scenario may hold only VBC runs: its table must say why it is empty.
+    for seed in (1, 2):
+        make_run(claim_grid, "3m", "vbc_vdn", seed, [0, 100], {"win_rate": [0.0, 0.5], "beta": [0.2, 0.1]})
+    rows = claims.claims(claims.ClaimsArgs(runs=(str(claim_grid),), last=1))
+    untestable = [r for r in rows if r["env"] == "3m"]
+    assert len(untestable) == 1 and untestable[0]["verdict"] == "untestable"
+    assert (untestable[0]["a"], untestable[0]["seeds_a"], untestable[0]["env_steps"]) == ("vbc_vdn", 2, 100)
+    assert all(r["verdict"] != "untestable" for r in rows if r["env"] == "2s3z")
+    text = claims.markdown(rows, claims.ClaimsArgs(last=1))
+    assert "*3m* (100 steps): no claim can be tested with runs of VBC+VDN only" in text
+    assert "*2s3z* (200 steps)" in text
+
+
 def test_claim_verdicts_by_sign_and_significance():
     assert claims.verdict(0.1, 0.01, 0.05) == "holds"
     assert claims.verdict(0.1, 0.2, 0.05) == "leans"
