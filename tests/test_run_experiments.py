@@ -210,7 +210,7 @@ def test_a_stop_request_only_notes_the_signal_and_wakes_the_loop():
 def test_a_handled_stop_does_not_stop_the_next_grid(fake, monkeypatch):
     # The stop request is module state (main() installs it as the signal handler); once a grid has
     # stopped on it, a library caller's next run_grid in the same process must run, not stop at once.
-    runner, calls = fake
+    runner, _ = fake
     monkeypatch.setattr(run_experiments, "STOP", run_experiments.StopRequest())
     run_experiments.STOP(signal.SIGINT, None)
     with pytest.raises(SystemExit, match="interrupted"):
