@@ -246,13 +246,18 @@ def write_table(text: str, rows: list[dict], out: str) -> None:
 
 
 def save_figure(fig, out: str) -> None:
-    """A matplotlib figure as ``<out>.png`` and ``<out>.svg`` (folders made as needed), then closed."""
+    """A matplotlib figure as ``<out>.png`` and ``<out>.svg`` (folders made as needed), then closed.
+
+    The same figure gives the same bytes: the SVG carries no date and its element ids come from a fixed
+    salt, so redrawing committed figures from unchanged runs leaves them unchanged.
+    """
     import matplotlib.pyplot as plt
 
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     fig.tight_layout()
-    for ext in ("png", "svg"):
-        fig.savefig(f"{out}.{ext}", dpi=120)
+    with plt.rc_context({"svg.hashsalt": "vbc"}):
+        for ext in ("png", "svg"):
+            fig.savefig(f"{out}.{ext}", dpi=120, metadata={"Date": None})
     plt.close(fig)
 
 

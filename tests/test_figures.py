@@ -130,6 +130,11 @@ def test_win_rate_curves_are_the_seed_mean_with_a_t_band(grid, tmp_path):
     write_rows(rows, args.out + ".csv")
     assert Image.open(args.out + ".png").size[0] > 300 and os.path.getsize(args.out + ".svg") > 1000
     assert len(list(csv.DictReader(open(args.out + ".csv")))) == len(rows)
+    # Redrawn from the same runs, the figure files are byte for byte the same (committed figures
+    # change only when their runs do).
+    first = {ext: open(f"{args.out}.{ext}", "rb").read() for ext in ("png", "svg")}
+    plot_curves.plot(rows, args.metric, args.out, args.confidence)
+    assert {ext: open(f"{args.out}.{ext}", "rb").read() for ext in ("png", "svg")} == first
 
 
 def test_smoothing_averages_each_seed_over_its_last_evaluations(grid):
