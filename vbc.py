@@ -48,8 +48,9 @@ import envs
 from wrappers.comm_counter import CommCounter
 
 # 2 since combat battles default to StarCraft II's idle rule (auto_acquire), 3 since they default
-# to the maps' terrain; older runs keep what they ran with when loaded (upgrade_checkpoint).
-CHECKPOINT_FORMAT = 3
+# to the maps' terrain; older runs keep what they ran with when loaded (upgrade_checkpoint). 4 since
+# the replay buffer is kept in replay files beside checkpoint.pt (EpisodeBuffer.save).
+CHECKPOINT_FORMAT = 4
 
 
 @dataclass
@@ -257,32 +258,147 @@ def resolve_args(args: Args, n_agents: int) -> Args:
 
 # ----------------------------------------------------------------------------- agent network
 
-class AgentNetwork(nn.Module):
-    """Shared by all agents. Inputs [..., input_dim]; the GRU runs over a time axis.
+def gru_step(x_rz: torch.Tensor, x_n: torch.Tensor, h: torch.Tensor, w_rz: torch.Tensor, w_n: torch.Tensor,
+             b_n: torch.Tensor, out: tuple | None = None) -> torch.Tensor:
+    """One step of PyTorch's GRU cell, from the input's parts of the gates' pre-activations:
 
-    ``forward(inputs [B, T, N, I], h [B*N, H])`` returns local Q values [B, T, N, A], messages
-    f_enc(c) [B, T, N, A], SchedNet importance logits [B, T, N] and the last hidden state.
-    The GRU does not depend on the messages, so a whole sequence goes through it in one call.
+        r, z = sigmoid(x_rz + h W_rz),  n = tanh(x_n + r * (h W_n + b_n)),  h' = n + z * (h - n)
+
+    x_rz [n, 2H] (W_ir x + b_ir + b_hr, then the same for z), x_n [n, H] (W_in x + b_in); w_rz
+    [H, 2H] and w_n [H, H] are W_hh's parts transposed. With ``out`` (rows of preallocated
+    (rz, n, h W_n + b_n, h') tensors) the gates are kept there for the backward of PackedGRU.
+    """
+    rz_out, n_out, gh_n_out, h_out = out or (None, None, None, None)
+    H = h.shape[1]
+    rz = torch.sigmoid(torch.addmm(x_rz, h, w_rz), out=rz_out)
+    gh_n = torch.addmm(b_n, h, w_n, out=gh_n_out)
+    n = torch.tanh(torch.addcmul(x_n, rz[:, :H], gh_n), out=n_out)
+    return torch.addcmul(n, rz[:, H:], h - n, out=h_out)
+
+
+def gru_inputs(x_proj: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor):
+    """x_proj = W_ih x + b_ih [.., 3H] and nn.GRU's recurrent weights as gru_step takes them."""
+    H = w_hh.shape[1]
+    return (x_proj[..., : 2 * H] + b_hh[: 2 * H], x_proj[..., 2 * H:], w_hh[: 2 * H].t(), w_hh[2 * H:].t(),
+            b_hh[2 * H:])
+
+
+def packed_gru_forward(x_proj: torch.Tensor, batch_sizes: list[int], w_hh: torch.Tensor,
+                       b_hh: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The GRU over packed sequences (PyTorch's PackedSequence layout: rows time-major, the
+    sequences sorted longest first, ``batch_sizes[t]`` of them still running at step t), from a
+    zero state. Returns the gates r and z [R, 2H], n, h W_n + b_n and the outputs h' [R, H]."""
+    R, H = x_proj.shape[0], w_hh.shape[1]
+    x_rz, x_n, w_rz, w_n, b_n = gru_inputs(x_proj, w_hh, b_hh)
+    kept = (x_proj.new_empty(R, 2 * H), x_proj.new_empty(R, H), x_proj.new_empty(R, H), x_proj.new_empty(R, H))
+    h = x_proj.new_zeros(batch_sizes[0], H)
+    for x_rz_t, x_n_t, *out in zip(x_rz.split(batch_sizes), x_n.split(batch_sizes),
+                                   *(k.split(batch_sizes) for k in kept), strict=True):
+        h = gru_step(x_rz_t, x_n_t, h[: len(x_n_t)], w_rz, w_n, b_n, out)
+    return kept
+
+
+def previous_rows(h: torch.Tensor, batch_sizes: list[int]) -> torch.Tensor:
+    """For every packed row, its sequence's state one step earlier (zero at the first step)."""
+    pieces, start = [h.new_zeros(batch_sizes[0], h.shape[1])], 0
+    for size, next_size in zip(batch_sizes[:-1], batch_sizes[1:], strict=True):
+        pieces.append(h[start: start + next_size])
+        start += size
+    return torch.cat(pieces)
+
+
+class PackedGRU(torch.autograd.Function):
+    """The recurrent part of a GRU over packed sequences with a hand-written backward
+    (backpropagation through time): autograd would record some ten small operations per step
+    and replay them one by one; here the gates are kept from the forward pass, the backward
+    loop does one matrix product and five products of rows per step, and the weight gradients
+    are one product over all rows at the end. Equal to nn.GRU's gradients to float rounding
+    (tests/test_vbc.py)."""
+
+    @staticmethod
+    def forward(ctx, x_proj, w_hh, b_hh, batch_sizes):
+        rz, n, gh_n, h = packed_gru_forward(x_proj, batch_sizes, w_hh, b_hh)
+        ctx.batch_sizes = batch_sizes
+        ctx.save_for_backward(rz, n, gh_n, h, w_hh)
+        return h
+
+    @staticmethod
+    def backward(ctx, grad_h):
+        rz, n, gh_n, h, w_hh = ctx.saved_tensors
+        batch_sizes, H = ctx.batch_sizes, h.shape[1]
+        h_prev = previous_rows(h, batch_sizes)
+        r, z = rz[:, :H], rz[:, H:]
+        # What dL/dh' is multiplied by on its way to the pre-activations of n and z, and from
+        # n's to r's: elementwise, for all steps at once.
+        to_n = (1 - z) * (1 - n * n)
+        to_z = (h_prev - n) * z * (1 - z)
+        n_to_r = gh_n * r * (1 - r)
+        d_gh, d_xn = h.new_empty(len(h), 3 * H), torch.empty_like(n)  # dL/d(h W_hh + b_hh), dL/d(x_n)
+        d_h = h.new_zeros(batch_sizes[0], H)  # dL/dh of the running sequences, carried back in time
+        rows = [t.split(batch_sizes) for t in (grad_h, to_n, to_z, n_to_r, r, z, d_xn, d_gh[:, :H],
+                                                d_gh[:, H: 2 * H], d_gh[:, 2 * H:], d_gh)]
+        for g, a_n, a_z, n_r, r_t, z_t, dxn, dr, dz, dn, dgh in reversed(list(zip(*rows, strict=True))):
+            d = d_h[: len(g)].add_(g)
+            d_n = torch.mul(d, a_n, out=dxn)
+            torch.mul(d_n, n_r, out=dr)
+            torch.mul(d, a_z, out=dz)
+            torch.mul(d_n, r_t, out=dn)
+            torch.addmm(d * z_t, dgh, w_hh, out=d_h[: len(g)])
+        d_x = torch.cat([d_gh[:, : 2 * H], d_xn], 1)
+        return d_x, d_gh.t() @ h_prev, d_gh.sum(0), None
+
+
+def gru_sequences(gru: nn.GRU, x: torch.Tensor, batch_sizes: list[int]) -> torch.Tensor:
+    """nn.GRU's outputs over packed sequences x [R, H_in] from a zero state: [R, H]. On a GPU,
+    cuDNN's fused GRU; on the CPU, PackedGRU, several times faster there than nn.GRU."""
+    if x.is_cuda:
+        packed = torch.nn.utils.rnn.PackedSequence(x, torch.as_tensor(batch_sizes))
+        return gru(packed)[0].data
+    x_proj = F.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)  # every step's input projection in one product
+    return PackedGRU.apply(x_proj, gru.weight_hh_l0, gru.bias_hh_l0, batch_sizes)
+
+
+class AgentNetwork(nn.Module):
+    """Shared by all agents: a local action generator (FC, GRU, FC -> local Q_i), the message
+    encoder f_enc(c_i) and SchedNet's importance weight, all read from the GRU's output c_i.
+
+    ``sequences(inputs [F, N, I], batch_sizes)`` runs whole episodes: frames packed time-major
+    (``pack_episodes``), N agents each; the GRU does not depend on the messages, so every step
+    of it runs before any message is made. ``step(inputs [E, N, I], h [E*N, H])`` runs one step
+    of E envs while acting and returns c, which is also the next hidden state.
+    ``heads(c, messages, importance)`` gives local Q [..., N, A], and, when asked for, the
+    messages [..., N, A] and importance logits [..., N] (None otherwise).
     """
 
     def __init__(self, input_dim: int, n_actions: int, hidden_dim: int = 64, message_hidden_dim: int = 196):
         super().__init__()
         self.hidden_dim = hidden_dim
         self.fc_in = nn.Linear(input_dim, hidden_dim)
-        self.gru = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
+        self.gru = nn.GRU(hidden_dim, hidden_dim, batch_first=True)  # holds the weights; see gru_sequences
         self.fc_q = nn.Linear(hidden_dim, n_actions)  # local action generator's output layer
         self.encoder = nn.Sequential(  # f_enc: c_i -> a message of n_actions values
             nn.Linear(hidden_dim, message_hidden_dim), nn.LeakyReLU(), nn.Linear(message_hidden_dim, n_actions),
         )
         self.importance = nn.Linear(hidden_dim, 1)  # SchedNet's weight generator (unused otherwise)
 
-    def forward(self, inputs: torch.Tensor, h: torch.Tensor | None = None):
-        B, T, N, _ = inputs.shape
-        x = F.relu(self.fc_in(inputs))  # [B, T, N, H]
-        x = x.permute(0, 2, 1, 3).reshape(B * N, T, self.hidden_dim)
-        c, h_last = self.gru(x, None if h is None else h.unsqueeze(0))
-        c = c.reshape(B, N, T, self.hidden_dim).permute(0, 2, 1, 3)  # c_i^t: [B, T, N, H]
-        return self.fc_q(c), self.encoder(c), self.importance(c).squeeze(-1), h_last.squeeze(0)
+    def sequences(self, inputs: torch.Tensor, batch_sizes: list[int]) -> torch.Tensor:
+        F_, N = inputs.shape[:2]
+        x = F.relu(self.fc_in(inputs)).reshape(F_ * N, self.hidden_dim)
+        return gru_sequences(self.gru, x, [size * N for size in batch_sizes]).view(F_, N, self.hidden_dim)
+
+    def step(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        x = F.relu(self.fc_in(inputs)).reshape(h.shape)
+        x_proj = F.linear(x, self.gru.weight_ih_l0, self.gru.bias_ih_l0)
+        x_rz, x_n, w_rz, w_n, b_n = gru_inputs(x_proj, self.gru.weight_hh_l0, self.gru.bias_hh_l0)
+        return gru_step(x_rz, x_n, h, w_rz, w_n, b_n).view(*inputs.shape[:-1], -1)
+
+    def heads(self, c: torch.Tensor, messages: bool = True, importance: bool = False):
+        return (self.fc_q(c), self.encoder(c) if messages else None,
+                self.importance(c).squeeze(-1) if importance else None)
+
+    def forward(self, inputs: torch.Tensor, batch_sizes: list[int]):
+        """Every head over packed episodes: (local Q, messages, importance)."""
+        return self.heads(self.sequences(inputs, batch_sizes), messages=True, importance=True)
 
 
 def combine(local_q: torch.Tensor, messages: torch.Tensor, delivered: torch.Tensor) -> torch.Tensor:
@@ -378,6 +494,9 @@ class EpisodeBuffer:
         self.capacity = capacity
         self.episodes: list[dict[str, np.ndarray]] = []
         self.next_slot = 0
+        self.added = 0  # episodes ever added: episode g is in slot g % capacity while it is kept
+        self.files: list[list] = []  # [first episode, file name] of the replay files a checkpoint needs
+        self.saved = 0  # episodes before this one are in replay files
 
     def __len__(self) -> int:
         return len(self.episodes)
@@ -388,65 +507,121 @@ class EpisodeBuffer:
         else:
             self.episodes[self.next_slot] = episode
         self.next_slot = (self.next_slot + 1) % self.capacity
+        self.added += 1
 
-    def state_dict(self) -> dict:
-        """The episodes for a checkpoint, as tensors sharing the arrays' memory: torch.save writes
-        tensors straight to the file, but pickles numpy arrays through copies (measured: a peak of
-        4.5x their size), and an MMM run with a 2.4 GB buffer was killed for memory while saving."""
-        episodes = [{k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in ep.items()}
-                    for ep in self.episodes]
-        return {"episodes": episodes, "next_slot": self.next_slot}
+    def save(self, folder: str) -> dict:
+        """Append the episodes added since the last save to ``folder`` as one new replay file
+        (a checkpoint then writes a few MB, not the whole buffer) and return what a checkpoint
+        keeps to rebuild the buffer exactly: its counters and the files still holding kept episodes.
+        Call ``prune`` once that checkpoint is written."""
+        oldest = self.added - len(self.episodes)
+        first = max(self.saved, oldest)
+        if first < self.added:
+            os.makedirs(folder, exist_ok=True)
+            name = f"episodes_{first:010d}.pt"
+            episodes = [self.episodes[g % self.capacity] for g in range(first, self.added)]
+            # As tensors sharing the arrays' memory: torch.save writes tensors straight to the file,
+            # but pickles numpy arrays through copies (a peak of 4.5x their size).
+            save_atomically({"first": first, "episodes": [
+                {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in ep.items()}
+                for ep in episodes]}, os.path.join(folder, name))
+            self.files.append([first, name])
+        self.saved = self.added
+        # A file is still needed while its last episode (the one before the next file's first) is kept.
+        ends = [f[0] for f in self.files[1:]] + [self.added] if self.files else []
+        self.files = [f for f, end in zip(self.files, ends, strict=True) if end > oldest]
+        return {"capacity": self.capacity, "next_slot": self.next_slot, "added": self.added, "files": self.files}
 
-    def load_state_dict(self, saved: dict) -> None:
-        """Episodes from ``state_dict`` (or from older checkpoints, which hold numpy arrays)."""
-        self.episodes = [{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in ep.items()}
-                         for ep in saved["episodes"]]
-        self.next_slot = saved["next_slot"]
+    def prune(self, folder: str) -> None:
+        """Delete the replay files in ``folder`` that the last ``save`` no longer lists."""
+        kept = {name for _, name in self.files}
+        for name in os.listdir(folder) if os.path.isdir(folder) else []:
+            if name.startswith("episodes_") and name not in kept:
+                os.remove(os.path.join(folder, name))
+
+    def load(self, folder: str, saved: dict) -> None:
+        """The buffer as ``save`` left it, from its return value and the replay files in ``folder``;
+        a checkpoint of format 3 or older holds the episodes themselves (``saved["episodes"]``)."""
+        if "episodes" in saved:
+            self.episodes = [{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in ep.items()}
+                             for ep in saved["episodes"]]
+            self.next_slot, self.files, self.saved = saved["next_slot"], [], 0
+            full = len(self.episodes) == self.capacity
+            self.added = self.capacity + self.next_slot if full else len(self.episodes)
+            return
+        self.next_slot, self.added, self.files = saved["next_slot"], saved["added"], saved["files"]
+        kept = min(self.added, self.capacity)
+        slots: list[dict | None] = [None] * kept
+        for first, name in self.files:
+            path = os.path.join(folder, name)
+            if not os.path.isfile(path):
+                raise ValueError(f"replay file {path!r}, which the checkpoint needs, is missing")
+            for g, ep in enumerate(torch.load(path, weights_only=True)["episodes"], start=first):
+                if g >= self.added - kept:
+                    slots[g % self.capacity] = {k: v.numpy() if isinstance(v, torch.Tensor) else v
+                                                for k, v in ep.items()}
+        if any(ep is None for ep in slots):
+            raise ValueError(f"the replay files in {folder!r} lack episodes that the checkpoint keeps")
+        self.episodes, self.saved = slots, self.added
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """A padded batch: arrays [B, T_max(+1), ...] and ``mask`` [B, T_max] of real steps."""
+        """``batch_size`` distinct episodes, packed (``pack_episodes``)."""
         chosen = [self.episodes[i] for i in rng.choice(len(self.episodes), batch_size, replace=False)]
-        return pad_episodes(chosen)
+        return pack_episodes(chosen)
 
 
-def pad_episodes(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Stack episodes of different lengths, zero-padded, with a mask of the real steps."""
-    t_max = max(len(ep["actions"]) for ep in episodes)
-    batch: dict[str, np.ndarray] = {}
-    for key in ("obs", "state", "avail", "actions", "reward"):
-        length = t_max + 1 if key in ("obs", "state", "avail") else t_max
-        first = episodes[0][key]
-        out = np.zeros((len(episodes), length, *first.shape[1:]), dtype=first.dtype)
-        for b, ep in enumerate(episodes):
-            out[b, : len(ep[key])] = ep[key]
-        batch[key] = out
-    if "avail" in batch:  # padded frames: let no-op be "available" so that masked maxima stay finite
-        lengths = np.array([len(ep["actions"]) for ep in episodes])
-        pad = np.arange(t_max + 1)[None] > lengths[:, None]
-        batch["avail"][pad, :, 0] = True
-    batch["mask"] = (np.arange(t_max)[None] < np.array([len(ep["actions"]) for ep in episodes])[:, None])
-    batch["terminated"] = np.zeros((len(episodes), t_max), dtype=bool)
-    for b, ep in enumerate(episodes):
-        batch["terminated"][b, len(ep["actions"]) - 1] = bool(ep["terminated"])
+def pack_episodes(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """A batch of episodes of different lengths holding only their real frames and steps, no padding.
+
+    Frames are packed time-major as PyTorch's PackedSequence: the episodes sorted longest first,
+    then every episode's frame 0, every one's frame 1 that has one, ...; ``batch_sizes[t]``
+    episodes have a frame t, so the frames of step t are one block and the recurrent network
+    runs over them block by block. An episode of T steps has T + 1 frames (obs, state, avail,
+    and the last action before each frame) and T steps (actions, reward, whether it ended by
+    termination); step k is taken at frame ``step_frame[k]`` and leads to ``next_frame[k]``.
+    """
+    lengths = np.array([len(ep["actions"]) for ep in episodes])
+    order = np.argsort(-lengths, kind="stable")
+    episodes, lengths = [episodes[i] for i in order], lengths[order]
+    frames = lengths + 1
+    t_axis = np.arange(frames[0])
+    batch_sizes = (frames[None, :] > t_axis[:, None]).sum(1)
+    frame_start = np.concatenate([[0], np.cumsum(batch_sizes)[:-1]])  # where each step's block begins
+    # Frame (t, b) of the packed batch, time-major; taken from the episodes laid end to end.
+    t_frame, b_frame = np.nonzero(t_axis[:, None] < frames[None, :])
+    from_frames = np.concatenate([[0], np.cumsum(frames)[:-1]])[b_frame] + t_frame
+    t_step, b_step = np.nonzero(t_axis[:-1, None] < lengths[None, :])
+    from_steps = np.concatenate([[0], np.cumsum(lengths)[:-1]])[b_step] + t_step
+    batch = {key: np.concatenate([ep[key] for ep in episodes])[from_frames] for key in ("obs", "state", "avail")}
+    batch.update({key: np.concatenate([ep[key] for ep in episodes])[from_steps] for key in ("actions", "reward")})
+    batch["actions"] = batch["actions"].astype(np.int64)
+    terminated = np.array([bool(ep["terminated"]) for ep in episodes])
+    batch["terminated"] = (t_step == lengths[b_step] - 1) & terminated[b_step]
+    batch["step_frame"] = frame_start[t_step] + b_step
+    batch["next_frame"] = frame_start[t_step + 1] + b_step
+    batch["last_actions"] = np.zeros(batch["avail"].shape[:2], dtype=np.int64)  # no action before frame 0
+    batch["last_actions"][batch["next_frame"]] = batch["actions"]
+    batch["batch_sizes"] = batch_sizes
     return batch
 
 
 # ----------------------------------------------------------------------------- the learner
 
-def alive_mask(avail: torch.Tensor) -> torch.Tensor:
-    """Which agents are alive: a dead (or padding) agent's only available action is 0 (no-op)."""
+def alive_mask(avail):
+    """Which agents are alive: a dead agent's only available action is 0 (no-op). numpy or torch."""
     return ~(avail[..., 0] & (avail.sum(-1) == 1))
 
 
-def agent_inputs(obs: torch.Tensor, last_actions: torch.Tensor, n_actions: int, args: Args) -> torch.Tensor:
-    """obs [..., N, O] (+ one-hot last action) (+ one-hot agent id) -> [..., N, I]."""
+def agent_inputs(obs: np.ndarray, last_actions: np.ndarray, n_actions: int, args: Args) -> np.ndarray:
+    """obs [..., N, O] (+ one-hot last action) (+ one-hot agent id) -> [..., N, I], built in numpy
+    on the host (where the env's arrays are: a few small numpy operations cost less than torch's)."""
     parts = [obs]
     if args.agent_last_action:
-        parts.append(F.one_hot(last_actions, n_actions).to(obs.dtype))
+        parts.append(np.eye(n_actions, dtype=obs.dtype)[last_actions])
     if args.agent_id:
         n = obs.shape[-2]
-        parts.append(torch.eye(n, device=obs.device, dtype=obs.dtype).expand(*obs.shape[:-1], n))
-    return torch.cat(parts, dim=-1)
+        parts.append(np.broadcast_to(np.eye(n, dtype=obs.dtype), (*obs.shape[:-1], n)))
+    return np.concatenate(parts, axis=-1)
 
 
 def input_dim(obs_dim: int, n_agents: int, n_actions: int, args: Args) -> int:
@@ -470,8 +645,9 @@ def schednet_gate(importance: torch.Tensor) -> torch.Tensor:
     return (soft - soft.detach() + 1.0).unsqueeze(-1)
 
 
-def global_q(args: Args, local_q: torch.Tensor, messages: torch.Tensor, importance: torch.Tensor,
-             alive: torch.Tensor, pairs: torch.Tensor) -> torch.Tensor:
+def combined_q(args: Args, local_q: torch.Tensor, messages: torch.Tensor | None, importance: torch.Tensor | None,
+               pairs: torch.Tensor) -> torch.Tensor:
+    """Each agent's Q_i: its local Q plus the messages it hears (SchedNet's gated by their weights)."""
     if args.comm == "none":
         return local_q
     if args.comm == "schednet":
@@ -479,54 +655,38 @@ def global_q(args: Args, local_q: torch.Tensor, messages: torch.Tensor, importan
     return combine(local_q, messages, pairs)
 
 
+def needs_heads(args: Args) -> tuple[bool, bool]:
+    """Which of the agent network's heads a method uses: (messages, importance)."""
+    return args.comm != "none" or args.lambda_var > 0, args.comm == "schednet"
+
+
 def compute_loss(args: Args, agent: AgentNetwork, mixer: nn.Module, target_agent: AgentNetwork,
-                 target_mixer: nn.Module, batch: dict[str, torch.Tensor], n_actions: int,
-                 steps: torch.Tensor | None = None):
-    """TD loss of Q_tot (double Q) + lambda * sum over senders of Var(f_enc(c_i)), both masked and
-    averaged over the batch's real steps (or divided by ``steps``: for a batch split in parts)."""
-    obs, avail, actions = batch["obs"], batch["avail"], batch["actions"]
-    last = torch.cat([torch.zeros_like(actions[:, :1]), actions], dim=1)  # last action at t = 0..T
-    inputs = agent_inputs(obs, last, n_actions, args)
+                 target_mixer: nn.Module, batch: dict):
+    """TD loss of Q_tot (double Q) + lambda * sum over senders of Var(f_enc(c_i)), both averaged
+    over the batch's steps. ``batch``: ``Learner.batch_to_device`` of a ``pack_episodes`` batch."""
+    inputs, avail, step, following = batch["inputs"], batch["avail"], batch["step_frame"], batch["next_frame"]
     alive = alive_mask(avail)
-    local_q, messages, importance, _ = agent(inputs)
-    messages = messages * alive.unsqueeze(-1)  # only the living send
-    q = global_q(args, local_q, messages, importance, alive, training_pairs(args, alive, importance))
+    heads = needs_heads(args)
+    local_q, messages, importance = agent.heads(agent.sequences(inputs, batch["batch_sizes"]), *heads)
+    q = combined_q(args, local_q, messages, importance, training_pairs(args, alive, importance))
     with torch.no_grad():
-        t_local, t_messages, t_importance, _ = target_agent(inputs)
-        t_messages = t_messages * alive.unsqueeze(-1)
-        t_q = global_q(args, t_local, t_messages, t_importance, alive, training_pairs(args, alive, t_importance))
         # Double Q: the online network picks the next action, the target network values it.
-        next_actions = q[:, 1:].detach().masked_fill(~avail[:, 1:], -torch.inf).argmax(-1, keepdim=True)
-        next_q = t_q[:, 1:].gather(-1, next_actions).squeeze(-1)
-        target_tot = target_mixer(next_q, batch["state"][:, 1:])
-        not_done = 1.0 - batch["terminated"].float()  # truncated episodes bootstrap
-        targets = batch["reward"] + args.gamma * not_done * target_tot
-    chosen = q[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-    q_tot = mixer(chosen, batch["state"][:, :-1])
-    mask = batch["mask"].float()
-    steps = mask.sum() if steps is None else steps
-    td_loss = (((q_tot - targets) ** 2) * mask).sum() / steps
+        t_c = target_agent.sequences(inputs, batch["batch_sizes"])[following]
+        t_local, t_messages, t_importance = target_agent.heads(t_c, *heads)
+        t_q = combined_q(args, t_local, t_messages, t_importance, training_pairs(args, alive[following], t_importance))
+        next_actions = q[following].masked_fill(~avail[following], -torch.inf).argmax(-1, keepdim=True)
+        next_q = t_q.gather(-1, next_actions).squeeze(-1)
+        not_done = (~batch["terminated"]).float()  # truncated episodes bootstrap
+        targets = batch["reward"] + args.gamma * not_done * target_mixer(next_q, batch["state"][following])
+    chosen = q[step].gather(-1, batch["actions"].unsqueeze(-1)).squeeze(-1)
+    q_tot = mixer(chosen, batch["state"][step])
+    td_loss = ((q_tot - targets) ** 2).mean()
     # Variance penalty: over each living sender's message, summed over senders, averaged over steps.
-    var = (message_variance(messages[:, :-1]) * alive[:, :-1]).sum(-1)
-    var_loss = (var * mask).sum() / steps
+    if messages is None:
+        var_loss = torch.zeros((), device=td_loss.device)
+    else:
+        var_loss = (message_variance(messages[step]) * alive[step]).sum(-1).mean()
     return td_loss + args.lambda_var * var_loss, td_loss.detach(), var_loss.detach()
-
-
-FRAME_KEYS = ("obs", "state", "avail")  # a padded batch's arrays with T + 1 frames; the others have T steps
-LENGTH_GROUPS = 4  # parts a gradient step's batch is cut into by episode length (length_groups)
-
-
-def length_groups(batch: dict[str, np.ndarray], groups: int) -> list[dict[str, np.ndarray]]:
-    """A padded batch's episodes sorted by length and cut into ``groups`` parts, each trimmed to its
-    own longest episode. The loss sums over real steps, so it is the same either way, but a few long
-    episodes no longer pad all the others to their length (3s5z's random play: mean 45, max 150)."""
-    lengths = batch["mask"].sum(1)
-    order = np.argsort(lengths, kind="stable")
-    parts = []
-    for chosen in np.array_split(order, min(groups, len(order))):
-        t = int(lengths[chosen].max())
-        parts.append({k: v[chosen, : t + 1] if k in FRAME_KEYS else v[chosen, :t] for k, v in batch.items()})
-    return parts
 
 
 def make_mixer(args: Args, n_agents: int, state_dim: int) -> nn.Module:
@@ -534,7 +694,7 @@ def make_mixer(args: Args, n_agents: int, state_dim: int) -> nn.Module:
 
 
 class Learner:
-    """The networks, their targets, the optimiser and the acting state of E parallel envs."""
+    """The networks, their targets and the optimiser; ``act_step`` runs the agent network for acting."""
 
     def __init__(self, args: Args, n_agents: int, obs_dim: int, state_dim: int, n_actions: int,
                  device: torch.device):
@@ -552,16 +712,19 @@ class Learner:
         self.target_agent.load_state_dict(self.agent.state_dict())
         self.target_mixer.load_state_dict(self.mixer.state_dict())
 
-    def train_step(self, batch_np: dict[str, np.ndarray], groups: int = LENGTH_GROUPS) -> tuple[float, float]:
-        """One gradient step on a padded batch, computed in ``groups`` parts of similar length."""
-        steps = torch.as_tensor(float(batch_np["mask"].sum()), device=self.device)
-        loss, td, var = 0.0, 0.0, 0.0
-        for part in length_groups(batch_np, groups):
-            batch = {k: torch.as_tensor(v, device=self.device) for k, v in part.items()}
-            batch["actions"] = batch["actions"].long()
-            part_loss, part_td, part_var = compute_loss(self.args, self.agent, self.mixer, self.target_agent,
-                                                        self.target_mixer, batch, self.n_actions, steps)
-            loss, td, var = loss + part_loss, td + part_td, var + part_var
+    def batch_to_device(self, batch_np: dict[str, np.ndarray]) -> dict:
+        """A packed batch as tensors on the learner's device, with the agent network's inputs."""
+        batch_np = {**batch_np, "inputs": agent_inputs(batch_np["obs"], batch_np["last_actions"], self.n_actions,
+                                                       self.args)}
+        batch = {k: torch.as_tensor(v, device=self.device) for k, v in batch_np.items()
+                 if k not in ("batch_sizes", "obs", "last_actions")}
+        batch["batch_sizes"] = [int(size) for size in batch_np["batch_sizes"]]
+        return batch
+
+    def train_step(self, batch_np: dict[str, np.ndarray]) -> tuple[float, float]:
+        """One gradient step (loss, backward, gradient clip, RMSprop) on a packed batch."""
+        loss, td, var = compute_loss(self.args, self.agent, self.mixer, self.target_agent, self.target_mixer,
+                                     self.batch_to_device(batch_np))
         self.optimizer.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(self.params, self.args.grad_clip)
@@ -570,13 +733,15 @@ class Learner:
 
     @torch.no_grad()
     def act_step(self, obs: np.ndarray, avail: np.ndarray, last_actions: np.ndarray, h: torch.Tensor):
-        """One step of the agent network for E envs: local Q, messages, importance, next hidden."""
-        inputs = agent_inputs(torch.as_tensor(obs, device=self.device).unsqueeze(1),
-                              torch.as_tensor(last_actions, device=self.device).unsqueeze(1), self.n_actions,
-                              self.args)
-        local_q, messages, importance, h = self.agent(inputs, h)
-        alive = alive_mask(torch.as_tensor(avail, device=self.device))
-        return local_q[:, 0], messages[:, 0] * alive.unsqueeze(-1), importance[:, 0], h, alive
+        """One step of the agent network for E envs: local Q, messages (None when the method has
+        none), importance (None but for SchedNet), next hidden state [E*N, H] and who is alive."""
+        inputs = torch.as_tensor(agent_inputs(obs, last_actions, self.n_actions, self.args), device=self.device)
+        c = self.agent.step(inputs, h)
+        local_q, messages, importance = self.agent.heads(c, *needs_heads(self.args))
+        alive = torch.as_tensor(alive_mask(avail), device=self.device)
+        if messages is not None:
+            messages = messages * alive.unsqueeze(-1)  # only the living send
+        return local_q, messages, importance, c.view(h.shape), alive
 
 
 def forget_finished(h: torch.Tensor, done: np.ndarray, n_agents: int) -> torch.Tensor:
@@ -585,22 +750,83 @@ def forget_finished(h: torch.Tensor, done: np.ndarray, n_agents: int) -> torch.T
     return h.view(len(done), n_agents, -1).masked_fill(finished, 0.0).view(len(done) * n_agents, -1)
 
 
-def finished_episode(steps: list[tuple], info: dict, e: int) -> dict[str, np.ndarray]:
-    """A buffer entry from an env's (obs, state, avail, action, reward) steps and the info of
-    the step that ended it (whose final_* frame is the one to bootstrap from)."""
-    return {
-        "obs": np.stack([s[0] for s in steps] + [info["final_obs"][e]]),
-        "state": np.stack([s[1] for s in steps] + [info["final_state"][e]]),
-        "avail": np.stack([s[2] for s in steps] + [info["final_avail"][e]]),
-        "actions": np.stack([s[3] for s in steps]),
-        "reward": np.array([s[4] for s in steps], dtype=np.float32),
-        "terminated": bool(info["terminated"][e]),
-    }
+class EpisodeRecorder:
+    """The episodes running in E envs, written step by step into preallocated arrays [E, T, ...]
+    (no per-env Python work per step); a finished episode is copied out whole, with the frame
+    after its last step (``info["final_*"]``) to bootstrap from after a time-limit truncation."""
+
+    FRAMES, STEPS = ("obs", "state", "avail"), ("actions", "reward")  # T + 1 frames, T steps
+
+    def __init__(self, num_envs: int, capacity: int = 64):
+        self.t = np.zeros(num_envs, dtype=np.int64)  # steps so far of each env's running episode
+        self.envs, self.capacity, self.arrays = np.arange(num_envs), capacity, {}
+
+    def record(self, **step: np.ndarray) -> None:
+        """This step's obs, state, avail (the frame the actions were chosen at) and actions, reward."""
+        if not self.arrays:
+            self.arrays = {k: np.zeros((len(self.t), self.capacity + 1, *v.shape[1:]), dtype=v.dtype)
+                           for k, v in step.items()}
+        if self.t.max() >= self.capacity:  # an env without a known episode limit ran longer: grow
+            self.capacity *= 2
+            self.arrays = {k: np.concatenate([v, np.zeros_like(v)], 1)[:, : self.capacity + 1]
+                           for k, v in self.arrays.items()}
+        for key, value in step.items():
+            self.arrays[key][self.envs, self.t] = value
+        self.t += 1
+
+    def record_reward(self, reward: np.ndarray) -> None:
+        """The reward of the step just recorded, once the env has taken it."""
+        if "reward" not in self.arrays:
+            self.arrays["reward"] = np.zeros(self.arrays["actions"].shape[:2], dtype=np.float32)
+        self.arrays["reward"][self.envs, self.t - 1] = reward
+
+    def finish(self, done: np.ndarray, info: dict) -> list[dict[str, np.ndarray]]:
+        """The episodes that ended this step, as replay-buffer entries; their envs start anew."""
+        episodes = []
+        for e in np.flatnonzero(done):
+            T = self.t[e]
+            episode = {k: self.arrays[k][e, :T].copy() for k in self.STEPS}
+            for k in self.FRAMES:
+                self.arrays[k][e, T] = info[f"final_{k}"][e]
+                episode[k] = self.arrays[k][e, : T + 1].copy()
+            episode["terminated"] = bool(info["terminated"][e])
+            episodes.append(episode)
+            self.t[e] = 0
+        return episodes
+
+
+@dataclass
+class ActingState:
+    """What the agents of E training envs carry from one step to the next."""
+
+    obs: np.ndarray  # [E, N, O]
+    state: np.ndarray  # [E, S]
+    avail: np.ndarray  # [E, N, A]
+    h: torch.Tensor  # GRU states [E*N, H]
+    last_actions: np.ndarray  # [E, N]
+    recorder: EpisodeRecorder
+
+
+def collect_step(learner: Learner, env, acting: ActingState, epsilon: float,
+                 rng: np.random.Generator) -> tuple[list[dict[str, np.ndarray]], np.ndarray, dict]:
+    """One step of E envs, talking as in training (everyone, nobody or SchedNet's top-k) and
+    epsilon-greedy. Returns the episodes that ended (replay-buffer entries), done [E] and info."""
+    args = learner.args
+    local_q, messages, importance, h, alive = learner.act_step(acting.obs, acting.avail, acting.last_actions,
+                                                               acting.h)
+    q = combined_q(args, local_q, messages, importance, training_pairs(args, alive, importance))
+    actions = epsilon_greedy(q, acting.avail, epsilon, rng)
+    acting.recorder.record(obs=acting.obs, state=acting.state, avail=acting.avail, actions=actions)
+    acting.obs, acting.state, acting.avail, reward, done, info = env.step(actions)
+    acting.recorder.record_reward(np.asarray(reward, dtype=np.float32))
+    acting.last_actions = np.where(done[:, None], 0, actions)
+    acting.h = forget_finished(h, done, env.n_agents) if done.any() else h
+    return acting.recorder.finish(done, info), done, info
 
 
 def epsilon_greedy(q: torch.Tensor, avail: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
     """Greedy over available actions, or with probability epsilon a uniform available one."""
-    greedy = q.masked_fill(~torch.as_tensor(avail, device=q.device), -torch.inf).argmax(-1).cpu().numpy()
+    greedy = np.where(avail, q.cpu().numpy(), -np.inf).argmax(-1)
     if epsilon <= 0.0:
         return greedy
     random_actions = (rng.random(avail.shape) * avail).argmax(-1)
@@ -722,16 +948,19 @@ def save_atomically(payload: dict, path: str) -> None:
 
 def save_checkpoint(path: str, learner: Learner, buffer: EpisodeBuffer, progress: dict, env_name: str,
                     dims: dict, args: Args, rng: np.random.Generator) -> None:
-    """Everything a killed run needs to go on, written atomically."""
+    """Everything a killed run needs to go on, written atomically; the replay buffer's new episodes
+    go to the replay/ folder beside it."""
+    replay_folder = os.path.join(os.path.dirname(path), "replay")
     payload = {
         "format": CHECKPOINT_FORMAT, "env": env_name, "dims": dims, "args": dataclasses.asdict(args),
         "agent": learner.agent.state_dict(), "mixer": learner.mixer.state_dict(),
         "target_agent": learner.target_agent.state_dict(), "target_mixer": learner.target_mixer.state_dict(),
         "optimizer": learner.optimizer.state_dict(), "progress": progress,
-        "buffer": buffer.state_dict(),
+        "buffer": buffer.save(replay_folder),
         "rng": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state(), "python": random.getstate()},
     }
     save_atomically(payload, path)
+    buffer.prune(replay_folder)  # only now: a run killed before this line resumes from the old checkpoint
 
 
 def save_model(path: str, learner: Learner, env_name: str, dims: dict, args: Args) -> None:
@@ -760,12 +989,12 @@ def upgrade_checkpoint(payload: dict) -> dict:
     """An older payload as the current format, its battles unchanged: the combat defaults it ran
     under are written into its env options. Format 1 had idle agents stand (SMAClite's rule; the
     default since is StarCraft II's), formats 1 and 2 had open maps (the default since is the
-    maps' terrain, which only some maps have)."""
+    maps' terrain, which only some maps have). Format 3 held the replay buffer itself (EpisodeBuffer.load)."""
     if payload["format"] < CHECKPOINT_FORMAT:
         env_kwargs = parse_env_kwargs(payload["args"].get("env_kwargs", "{}"))
         if payload["format"] == 1 and payload["env"] in envs.combat_names():
             env_kwargs.setdefault("auto_acquire", False)
-        if payload["env"] in envs.terrain_names():
+        if payload["format"] <= 2 and payload["env"] in envs.terrain_names():
             env_kwargs.setdefault("terrain", False)
         payload["args"] = {**payload["args"], "env_kwargs": json.dumps(env_kwargs)}
         payload["format"] = CHECKPOINT_FORMAT
@@ -892,7 +1121,7 @@ def train(args: Args) -> str:
         learner.target_agent.load_state_dict(resumed["target_agent"])
         learner.target_mixer.load_state_dict(resumed["target_mixer"])
         learner.optimizer.load_state_dict(resumed["optimizer"])
-        buffer.load_state_dict(resumed["buffer"])
+        buffer.load(os.path.join(os.path.dirname(os.path.abspath(args.resume)), "replay"), resumed["buffer"])
         progress = {"episodes_since_train": 0, **resumed["progress"]}  # (checkpoints before it was kept lack it)
         rng.bit_generator.state = resumed["rng"]["numpy"]
         torch.set_rng_state(resumed["rng"]["torch"])
@@ -921,11 +1150,10 @@ def train(args: Args) -> str:
     writer = SummaryWriter(run_dir, purge_step=progress["env_steps"] + 1 if resumed is not None else None)
 
     # Acting state of the E training envs; a resumed run starts fresh episodes.
-    obs, state, avail = env.reset(seed=args.seed + progress["episodes"])
-    E, N = env.num_envs, env.n_agents
-    h = torch.zeros(E * N, args.hidden_dim, device=device)
-    last = np.zeros((E, N), dtype=np.int64)
-    episode_steps: list[list[tuple]] = [[] for _ in range(E)]
+    acting = ActingState(*env.reset(seed=args.seed + progress["episodes"]),
+                         h=torch.zeros(env.num_envs * env.n_agents, args.hidden_dim, device=device),
+                         last_actions=np.zeros((env.num_envs, env.n_agents), dtype=np.int64),
+                         recorder=EpisodeRecorder(env.num_envs, getattr(env, "episode_limit", 0) or 64))
     finished_training = {"episodes": 0, "won": 0, "return": 0.0}  # since the last evaluation
     session_start, wall_before, start_steps = time.perf_counter(), progress["wall_time"], progress["env_steps"]
     print(f"run folder: {run_dir}", flush=True)
@@ -963,32 +1191,20 @@ def train(args: Args) -> str:
     if progress["last_eval"] < 0:
         run_evaluation()  # the untrained policy: the curve's first point
     while progress["env_steps"] < args.total_timesteps:
-        epsilon = epsilon_at(args, progress["env_steps"])
-        local_q, messages, importance, h, alive = learner.act_step(obs, avail, last, h)
-        pairs = training_pairs(args, alive, importance)
-        q = global_q(args, local_q, messages, importance, alive, pairs)
-        actions = epsilon_greedy(q, avail, epsilon, rng)
-        next_obs, next_state, next_avail, reward, done, info = env.step(actions)
-        for e in range(E):
-            episode_steps[e].append((obs[e], state[e], avail[e], actions[e], reward[e]))
-        for e in np.flatnonzero(done):
-            episode = finished_episode(episode_steps[e], info, e)
+        episodes, done, info = collect_step(learner, env, acting, epsilon_at(args, progress["env_steps"]), rng)
+        for episode in episodes:
             buffer.add(episode)
-            finished_training["episodes"] += 1
-            finished_training["won"] += int(info["won"][e])
             finished_training["return"] += float(episode["reward"].sum())
-            episode_steps[e] = []
-        obs, state, avail = next_obs, next_state, next_avail
-        last = np.where(done[:, None], 0, actions)
-        h = forget_finished(h, done, N)
-        progress["env_steps"] += E
-        progress["episodes"] += int(done.sum())
-        bar.update(E)
+        finished_training["episodes"] += len(episodes)
+        finished_training["won"] += int(info["won"][done].sum())
+        progress["env_steps"] += env.num_envs
+        progress["episodes"] += len(episodes)
+        bar.update(env.num_envs)
 
         # One gradient step per train_every_episodes new episodes, from the first full batch on (no
         # backlog of steps on the same first episodes while the buffer fills).
         if len(buffer) >= args.batch_size:
-            progress["episodes_since_train"] += int(done.sum())
+            progress["episodes_since_train"] += len(episodes)
         while progress["episodes_since_train"] >= args.train_every_episodes:
             progress["episodes_since_train"] -= args.train_every_episodes
             td, var = learner.train_step(buffer.sample(args.batch_size, rng))

@@ -1,9 +1,10 @@
 """Reading the run folders that vbc.py leaves behind: the one place that knows their layout.
 
 A run folder holds ``args.json`` (the run's resolved settings), ``metrics.csv`` (one row per
-evaluation, columns ``vbc.METRIC_FIELDS``), ``checkpoint.pt`` (all training state) and
-``model.pt`` (networks only). A run is known by (env, method, seed), its method being the
-``exp_name`` (by default the paper's name of the --comm/--mixer pair: ``vbc.method_name``).
+evaluation, columns ``vbc.METRIC_FIELDS``), ``checkpoint.pt`` (all training state but the
+replay buffer, whose episodes are in ``replay/``) and ``model.pt`` (networks only). A run is
+known by (env, method, seed), its method being the ``exp_name`` (by default the paper's name
+of the --comm/--mixer pair: ``vbc.method_name``).
 """
 
 from __future__ import annotations

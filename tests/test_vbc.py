@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 import vbc
 
@@ -119,9 +120,10 @@ def test_schednet_gate_is_one_forward_and_trains_the_weight():
     torch.testing.assert_close(importance.grad, s * (1 - s))
 
 
-# ----------------------------------------------------------------------------- buffer
+# ----------------------------------------------------------------------------- buffer, packed batches
 
 def episode(length: int, terminated: bool, n_agents: int = 2, value: float = 1.0) -> dict:
+    """An episode whose every number is ``value`` (actions: 1), to tell episodes apart in a batch."""
     return {
         "obs": np.full((length + 1, n_agents, 3), value, dtype=np.float32),
         "state": np.full((length + 1, 4), value, dtype=np.float32),
@@ -130,6 +132,21 @@ def episode(length: int, terminated: bool, n_agents: int = 2, value: float = 1.0
         "reward": np.full(length, value, dtype=np.float32),
         "terminated": terminated,
     }
+
+
+def random_episode(rng: np.random.Generator, length: int, n_agents: int = 3, n_actions: int = 5,
+                   obs_dim: int = 6, state_dim: int = 7) -> dict:
+    """An episode of random frames in which some agents die (no-op only from some step on)."""
+    avail = rng.random((length + 1, n_agents, n_actions)) < 0.7
+    avail[..., 0] = True
+    dies = rng.integers(1, 2 * length + 2, n_agents)  # most agents live to the end
+    for i, t in enumerate(dies):
+        avail[t:, i, 1:] = False
+    actions = (rng.random((length, n_agents, n_actions)) * avail[:-1]).argmax(-1)
+    return {"obs": rng.normal(size=(length + 1, n_agents, obs_dim)).astype(np.float32),
+            "state": rng.normal(size=(length + 1, state_dim)).astype(np.float32),
+            "avail": avail, "actions": actions, "reward": rng.random(length).astype(np.float32),
+            "terminated": bool(rng.random() < 0.5)}
 
 
 def test_buffer_keeps_only_real_steps_and_the_most_recent_episodes():
@@ -141,121 +158,191 @@ def test_buffer_keeps_only_real_steps_and_the_most_recent_episodes():
     assert sum(ep["obs"].shape[0] for ep in buffer.episodes) == 4 + 5 + 6  # T + 1 frames each, no padding
 
 
-def test_buffer_survives_a_checkpoint_as_it_was_and_reads_older_numpy_checkpoints(tmp_path):
+def assert_same_buffers(got: vbc.EpisodeBuffer, want: vbc.EpisodeBuffer) -> None:
+    assert (got.next_slot, got.added, len(got)) == (want.next_slot, want.added, len(want))
+    for a, b in zip(got.episodes, want.episodes, strict=True):
+        assert a.keys() == b.keys() and a["terminated"] == b["terminated"]
+        for key in ("obs", "state", "avail", "actions", "reward"):
+            assert isinstance(a[key], np.ndarray) and a[key].dtype == b[key].dtype
+            np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_checkpoints_append_only_new_episodes_and_rebuild_the_buffer_exactly(tmp_path):
+    folder = str(tmp_path / "replay")
+    buffer, value = vbc.EpisodeBuffer(capacity=3), iter(range(100))
+    saves = []
+    for added in (2, 3, 0, 1):  # episodes added before each checkpoint
+        for _ in range(added):
+            buffer.add(episode(2, terminated=True, value=next(value)))
+        saves.append(buffer.save(folder))
+        buffer.prune(folder)
+        restored = vbc.EpisodeBuffer(capacity=3)
+        restored.load(folder, saves[-1])
+        assert_same_buffers(restored, buffer)
+    # Each save wrote only what was new (nothing for the third), and the files of episodes that
+    # have left the buffer are gone: episodes 0-1 (first file) were replaced by 2-5.
+    assert [s["added"] for s in saves] == [2, 5, 5, 6]
+    assert sorted(os.listdir(folder)) == ["episodes_0000000002.pt", "episodes_0000000005.pt"]
+    assert [f for f, _ in saves[-1]["files"]] == [2, 5]
+    os.remove(os.path.join(folder, "episodes_0000000005.pt"))
+    with pytest.raises(ValueError, match="replay file .*episodes_0000000005.pt.* the checkpoint needs, is missing"):
+        vbc.EpisodeBuffer(capacity=3).load(folder, saves[-1])
+
+
+def test_a_checkpoint_of_format_3_still_gives_its_buffer(tmp_path):
     buffer = vbc.EpisodeBuffer(capacity=2)
     for k, length in enumerate([2, 5, 3]):
         buffer.add(episode(length, terminated=k == 1, value=k))
-    torch.save({"buffer": buffer.state_dict()}, tmp_path / "c.pt")
-    older = tmp_path / "older.pt"  # checkpoints before state_dict pickled the arrays themselves
-    torch.save({"buffer": {"episodes": buffer.episodes, "next_slot": buffer.next_slot}}, older)
-    for path in (tmp_path / "c.pt", older):
-        restored = vbc.EpisodeBuffer(capacity=2)
-        restored.load_state_dict(torch.load(path, weights_only=False)["buffer"])
-        assert restored.next_slot == buffer.next_slot == 1
-        for got, want in zip(restored.episodes, buffer.episodes, strict=True):
-            assert got.keys() == want.keys() and got["terminated"] == want["terminated"]
-            for key in ("obs", "state", "avail", "actions", "reward"):
-                assert isinstance(got[key], np.ndarray) and got[key].dtype == want[key].dtype
-                np.testing.assert_array_equal(got[key], want[key])
+    old = {"episodes": [{k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in ep.items()}
+                        for ep in buffer.episodes], "next_slot": buffer.next_slot}
+    restored = vbc.EpisodeBuffer(capacity=2)
+    restored.load(str(tmp_path), old)
+    assert_same_buffers(restored, buffer)
+    restored.add(episode(1, terminated=True, value=9))  # the oldest (episode 1, in slot 1) goes first
+    assert restored.episodes[1]["reward"].tolist() == [9.0]
 
 
-def test_padding_masks_and_end_flags():
-    batch = vbc.pad_episodes([episode(2, terminated=True), episode(4, terminated=False)])
-    assert batch["obs"].shape == (2, 5, 2, 3) and batch["actions"].shape == (2, 4, 2)
-    assert batch["mask"].tolist() == [[True, True, False, False], [True] * 4]
-    # Termination at the episode's last real step; a truncated episode never stops bootstrapping.
-    assert batch["terminated"].tolist() == [[False, True, False, False], [False] * 4]
-    assert (batch["reward"][0, 2:] == 0).all() and (batch["obs"][0, 3:] == 0).all()
-    # Padded frames look like dead agents (no-op only), so masked maxima stay finite.
-    assert batch["avail"][0, 3:, :, 0].all() and not batch["avail"][0, 3:, :, 1:].any()
+def test_a_packed_batch_holds_the_real_frames_time_major_longest_first():
+    episodes = [episode(2, terminated=True, value=0.0), episode(4, terminated=False, value=1.0),
+                episode(1, terminated=True, value=2.0)]
+    episodes[1]["actions"][:, 0] = [1, 2, 3, 4]
+    batch = vbc.pack_episodes(episodes)
+    # Sorted by length: episode 1 (5 frames), 0 (3), 2 (2). Frames of step t form block t.
+    assert batch["batch_sizes"].tolist() == [3, 3, 2, 1, 1]
+    assert batch["obs"][:, 0, 0].tolist() == [1, 0, 2, 1, 0, 2, 1, 0, 1, 1]
+    assert batch["obs"].shape == (10, 2, 3) and batch["state"].shape == (10, 4) and batch["avail"].shape == (10, 2, 5)
+    # 7 steps; each taken at a frame and leading to the same episode's next frame.
+    assert batch["actions"].shape == (7, 2) and batch["reward"].tolist() == [1, 0, 2, 1, 0, 1, 1]
+    assert batch["step_frame"].tolist() == [0, 1, 2, 3, 4, 6, 8]
+    assert batch["next_frame"].tolist() == [3, 4, 5, 6, 7, 8, 9]
+    # Only the last step of a terminated episode ends without bootstrapping; a truncated one never does.
+    assert batch["terminated"].tolist() == [False, False, True, False, True, False, False]
+    # The last action before each frame: none before frame 0.
+    assert batch["last_actions"][:, 0].tolist() == [0, 0, 0, 1, 1, 1, 2, 1, 3, 4]
 
 
-def loss_setup(mixer: str = "vdn", comm: str = "full", lambda_var: float = 0.0):
-    a = vbc.resolve_args(args(env="3m", mixer=mixer, comm=comm, lambda_var=lambda_var), n_agents=2)
+def reference_loss(a: vbc.Args, learner: vbc.Learner, episodes: list[dict]) -> torch.Tensor:
+    """The paper's loss written plainly, one episode at a time, through nn.GRU itself: the mean over
+    all steps of (Q_tot - r - gamma Q_tot^target(next))^2 (double Q: the online net picks the next
+    action), plus lambda times the mean over steps of the summed message variance of living agents."""
+    n_actions, errors, variances = learner.n_actions, [], []
+    talk = a.comm != "none"
+
+    def agents_q(agent, ep):
+        obs = torch.as_tensor(ep["obs"])
+        last = torch.cat([torch.zeros_like(torch.as_tensor(ep["actions"][:1])), torch.as_tensor(ep["actions"])])
+        inputs = torch.cat([obs, F.one_hot(last, n_actions).float(),
+                            torch.eye(obs.shape[1]).expand(obs.shape[0], -1, -1)], -1)  # [T+1, N, I]
+        x = F.relu(agent.fc_in(inputs)).transpose(0, 1)  # the agents as the GRU's batch: [N, T+1, H]
+        c = agent.gru(x)[0].transpose(0, 1)
+        local, messages, importance = agent.fc_q(c), agent.encoder(c), agent.importance(c).squeeze(-1)
+        alive = torch.as_tensor(vbc.alive_mask(ep["avail"]))
+        if not talk:
+            return local, messages, alive
+        if a.comm == "schednet":
+            pairs = vbc.schednet_pairs(importance, alive, a.schednet_k)
+            messages_sent = messages * vbc.schednet_gate(importance)
+        else:
+            pairs, messages_sent = vbc.full_pairs(alive), messages
+        return vbc.combine(local, messages_sent, pairs), messages, alive
+
+    for ep in episodes:
+        q, messages, alive = agents_q(learner.agent, ep)
+        with torch.no_grad():
+            t_q, _, _ = agents_q(learner.target_agent, ep)
+            avail = torch.as_tensor(ep["avail"])
+            best = q[1:].masked_fill(~avail[1:], -torch.inf).argmax(-1, keepdim=True)
+            state = torch.as_tensor(ep["state"])
+            next_tot = learner.target_mixer(t_q[1:].gather(-1, best).squeeze(-1), state[1:])
+            if ep["terminated"]:
+                next_tot[-1] = 0.0
+            target = torch.as_tensor(ep["reward"]) + a.gamma * next_tot
+        chosen = q[:-1].gather(-1, torch.as_tensor(ep["actions"]).unsqueeze(-1)).squeeze(-1)
+        errors.append(learner.mixer(chosen, state[:-1]) - target)
+        variances.append((messages[:-1].var(-1, unbiased=False) * alive[:-1]).sum(-1))
+    td = (torch.cat(errors) ** 2).mean()
+    return td + a.lambda_var * torch.cat(variances).mean() if talk else td
+
+
+@pytest.mark.parametrize("comm, mixer", [("none", "vdn"), ("none", "qmix"), ("full", "vdn"), ("schednet", "vdn"),
+                                         ("vbc", "vdn"), ("vbc", "qmix")])
+def test_the_gradient_step_computes_the_papers_loss_and_its_gradients(comm, mixer):
+    rng = np.random.default_rng(0)
+    episodes = [random_episode(rng, int(n)) for n in rng.integers(1, 12, 9)]
+    a = vbc.resolve_args(args(env="3m", comm=comm, mixer=mixer, lambda_var=0.7 if comm == "vbc" else None),
+                         n_agents=3)
     torch.manual_seed(0)
-    learner = vbc.Learner(a, n_agents=2, obs_dim=3, state_dim=4, n_actions=5, device=torch.device("cpu"))
-    return a, learner
+    learner = vbc.Learner(a, n_agents=3, obs_dim=6, state_dim=7, n_actions=5, device=torch.device("cpu"))
+    with torch.no_grad():  # a target network unlike the online one
+        for p in list(learner.target_agent.parameters()) + list(learner.target_mixer.parameters()):
+            p.add_(0.1 * torch.randn_like(p))
+    expected = reference_loss(a, learner, episodes)
+    want = torch.autograd.grad(expected, learner.params, allow_unused=True)
+    loss, _, _ = vbc.compute_loss(a, learner.agent, learner.mixer, learner.target_agent, learner.target_mixer,
+                                  learner.batch_to_device(vbc.pack_episodes(episodes)))
+    got = torch.autograd.grad(loss, learner.params, allow_unused=True)
+    torch.testing.assert_close(loss, expected, rtol=1e-5, atol=1e-5)
+    for g, w in zip(got, want, strict=True):
+        assert (g is None) == (w is None)  # SchedNet's weight layer gets gradients only from SchedNet
+        if w is not None:
+            torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
+    assert sum(w.abs().sum() for w in want if w is not None) > 0
 
 
-def tensors(batch: dict) -> dict:
-    out = {k: torch.as_tensor(v) for k, v in batch.items()}
-    out["actions"] = out["actions"].long()
-    return out
-
-
-def test_padded_steps_do_not_change_the_loss():
-    a, learner = loss_setup(lambda_var=1.0)
-    short = episode(2, terminated=True, value=0.5)
-    alone = tensors(vbc.pad_episodes([short]))
-    padded = tensors(vbc.pad_episodes([short, episode(6, terminated=True, value=0.5)]))
-    for key in padded:  # keep only the short episode's row, now padded to length 6
-        padded[key] = padded[key][:1]
-    loss_a = vbc.compute_loss(a, learner.agent, learner.mixer, learner.target_agent, learner.target_mixer, alone, 5)
-    loss_p = vbc.compute_loss(a, learner.agent, learner.mixer, learner.target_agent, learner.target_mixer, padded, 5)
-    for x, y in zip(loss_a, loss_p, strict=True):
-        torch.testing.assert_close(x, y)
-
-
-def test_truncated_episodes_bootstrap_and_terminated_ones_do_not():
-    a, learner = loss_setup(mixer="vdn", comm="full")
-    a = vbc.dataclasses.replace(a, gamma=0.5)
-    tds = {}
-    for terminated in (True, False):
-        batch = tensors(vbc.pad_episodes([episode(1, terminated=terminated, value=0.3)]))
-        _, tds[terminated], _ = vbc.compute_loss(a, learner.agent, learner.mixer, learner.target_agent,
-                                                 learner.target_mixer, batch, 5)
-    # By hand: Q_i = local + the other agent's message; the target net equals the online one.
-    last = torch.cat([torch.zeros_like(batch["actions"][:, :1]), batch["actions"]], 1)
-    local_q, messages, _, _ = learner.agent(vbc.agent_inputs(batch["obs"], last, 5, a))
-    q = vbc.combine(local_q, messages, vbc.full_pairs(torch.ones(1, 2, 2, dtype=torch.bool)))
-    q_tot = q[0, 0].gather(-1, batch["actions"][0, 0, :, None]).sum()
-    next_value = q[0, 1].max(-1).values.sum()
-    reward = 0.3
-    torch.testing.assert_close(tds[True], ((q_tot - reward) ** 2).detach())
-    torch.testing.assert_close(tds[False], ((q_tot - reward - 0.5 * next_value) ** 2).detach())
-
-
-def test_variance_penalty_is_lambda_times_the_summed_message_variance():
-    a, learner = loss_setup(lambda_var=3.0)
-    batch = tensors(vbc.pad_episodes([episode(3, terminated=True, value=0.2)]))
-    loss, td, var = vbc.compute_loss(a, learner.agent, learner.mixer, learner.target_agent, learner.target_mixer,
-                                     batch, 5)
-    torch.testing.assert_close(loss, td + 3.0 * var)
-    inputs = vbc.agent_inputs(batch["obs"], torch.cat([torch.zeros_like(batch["actions"][:, :1]),
-                                                       batch["actions"]], 1), 5, a)
-    _, messages, _, _ = learner.agent(inputs)
-    expected = vbc.message_variance(messages[:, :-1]).sum(-1).mean()
-    torch.testing.assert_close(var, expected.detach())
-
-
-def test_a_batch_cut_by_episode_length_gives_the_same_loss_and_gradients():
-    a, _ = loss_setup(mixer="qmix", comm="vbc", lambda_var=0.5)
-    lengths = (7, 2, 5, 1, 3, 6, 2)
-    batch = vbc.pad_episodes([episode(n, terminated=n % 2 == 1, value=0.1 * n) for n in lengths])
-    parts = vbc.length_groups(batch, 3)
-    # Sorted by length, cut in three, each part as long as its longest episode.
-    assert [p["actions"].shape[1] for p in parts] == [2, 5, 7] and [len(p["mask"]) for p in parts] == [3, 2, 2]
-    assert [p["obs"].shape[1] for p in parts] == [3, 6, 8] and sum(p["mask"].sum() for p in parts) == sum(lengths)
-    results = []
-    for groups in (1, 3):
-        _, learner = loss_setup(mixer="qmix", comm="vbc", lambda_var=0.5)  # the same initial weights
-        td, var = learner.train_step(batch, groups=groups)
-        # The gradients the step left (none for SchedNet's weight layer, unused here).
-        results.append((td, var, [p.grad.clone() for p in learner.params if p.grad is not None]))
-    assert results[1][0] == pytest.approx(results[0][0], rel=1e-5)
-    assert results[1][1] == pytest.approx(results[0][1], rel=1e-5)
-    assert any(g.abs().max() > 1e-4 for g in results[0][2])
-    for one_part, three_parts in zip(results[0][2], results[1][2], strict=True):
-        torch.testing.assert_close(three_parts, one_part, rtol=1e-4, atol=1e-7)
+def test_the_packed_gru_equals_nn_gru_forward_and_backward():
+    torch.manual_seed(0)
+    gru = torch.nn.GRU(8, 6)
+    lengths = [7, 7, 4, 2, 2, 1]  # sequences longest first
+    batch_sizes = [sum(n > t for n in lengths) for t in range(7)]
+    x = torch.randn(sum(lengths), 8, requires_grad=True)
+    got = vbc.gru_sequences(gru, x, batch_sizes)
+    want = gru(torch.nn.utils.rnn.PackedSequence(x, torch.tensor(batch_sizes)))[0].data
+    torch.testing.assert_close(got, want)
+    weights = torch.randn_like(want)  # any downstream loss
+    inputs = [x, *gru.parameters()]
+    for g, w in zip(torch.autograd.grad((got * weights).sum(), inputs),
+                    torch.autograd.grad((want * weights).sum(), inputs), strict=True):
+        torch.testing.assert_close(g, w)
 
 
 def test_a_gradient_step_lowers_the_td_loss_on_a_fixed_batch():
-    a, learner = loss_setup(mixer="qmix", comm="vbc", lambda_var=0.5)
-    batch = vbc.pad_episodes([episode(4, terminated=True, value=v) for v in (0.1, 0.5, 0.9)])
+    a = vbc.resolve_args(args(env="3m", mixer="qmix", comm="vbc", lambda_var=0.5), n_agents=2)
+    torch.manual_seed(0)
+    learner = vbc.Learner(a, n_agents=2, obs_dim=3, state_dim=4, n_actions=5, device=torch.device("cpu"))
+    batch = vbc.pack_episodes([episode(4, terminated=True, value=v) for v in (0.1, 0.5, 0.9)])
     first, _ = learner.train_step(batch)
     for _ in range(30):
         last, _ = learner.train_step(batch)
     assert last < first
+
+
+def test_the_recorder_gives_each_finished_episode_with_its_final_frame():
+    rng = np.random.default_rng(1)
+    recorder = vbc.EpisodeRecorder(num_envs=2, capacity=2)  # too small: it must grow
+    lengths, finished = {0: 5, 1: 3}, []
+    steps = {0: [], 1: []}
+    for _ in range(6):
+        obs, state = rng.normal(size=(2, 3, 4)).astype(np.float32), rng.normal(size=(2, 5)).astype(np.float32)
+        avail, actions = rng.random((2, 3, 6)) < 0.5, rng.integers(0, 6, (2, 3))
+        reward = rng.random(2).astype(np.float32)
+        recorder.record(obs=obs, state=state, avail=avail, actions=actions)
+        recorder.record_reward(reward)
+        for e in (0, 1):
+            steps[e].append((obs[e], state[e], avail[e], actions[e], reward[e]))
+        done = np.array([len(steps[0]) == lengths[0], len(steps[1]) == lengths[1]])
+        info = {"final_obs": obs + 1, "final_state": state + 1, "final_avail": ~avail,
+                "terminated": np.array([True, False])}
+        for e, ep in zip(np.flatnonzero(done), recorder.finish(done, info), strict=True):
+            s = steps[e]
+            finished.append(e)
+            np.testing.assert_array_equal(ep["obs"], np.stack([x[0] for x in s] + [obs[e] + 1]))
+            np.testing.assert_array_equal(ep["state"], np.stack([x[1] for x in s] + [state[e] + 1]))
+            np.testing.assert_array_equal(ep["avail"], np.stack([x[2] for x in s] + [~avail[e]]))
+            np.testing.assert_array_equal(ep["actions"], np.stack([x[3] for x in s]))
+            np.testing.assert_array_equal(ep["reward"], np.array([x[4] for x in s]))
+            assert ep["terminated"] == (e == 0)
+            steps[e] = []
+    assert finished == [1, 0, 1]  # env 1 at steps 3 and 6, env 0 at step 5
 
 
 # ----------------------------------------------------------------------------- settings
@@ -360,7 +447,8 @@ def test_resume_goes_on_from_the_checkpoint(tmp_path):
     rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
     assert [int(r["env_steps"]) for r in rows] == [0, 200, 400]  # nothing repeated, nothing lost
     payload = vbc.load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))
-    assert payload["progress"]["env_steps"] == 400 and len(payload["buffer"]["episodes"]) > 0
+    assert payload["progress"]["env_steps"] == 400 and payload["buffer"]["added"] == payload["progress"]["episodes"]
+    assert os.listdir(os.path.join(run_dir, "replay"))  # the episodes, in files beside the checkpoint
 
 
 def test_resume_keeps_the_runs_budget_unless_told_and_refuses_other_flags(tmp_path):
@@ -440,7 +528,7 @@ def test_a_run_saved_before_the_idle_rule_changed_keeps_smaclites_rule(tmp_path)
     torch.save(signal_game, checkpoint)  # not a battle: nothing to keep
     assert vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"] == "{}"
     torch.save({**payload, "format": 99}, checkpoint)
-    with pytest.raises(ValueError, match="is not a vbc.py checkpoint of format 1 to 3"):
+    with pytest.raises(ValueError, match="is not a vbc.py checkpoint of format 1 to 4"):
         vbc.load_checkpoint(checkpoint)
 
 
