@@ -259,21 +259,20 @@ def resolve_args(args: Args, n_agents: int) -> Args:
 # ----------------------------------------------------------------------------- agent network
 
 def gru_step(x_rz: torch.Tensor, x_n: torch.Tensor, h: torch.Tensor, w_rz: torch.Tensor, w_n: torch.Tensor,
-             b_n: torch.Tensor, out: tuple | None = None) -> torch.Tensor:
+             b_n: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """One step of PyTorch's GRU cell, from the input's parts of the gates' pre-activations:
 
         r, z = sigmoid(x_rz + h W_rz),  n = tanh(x_n + r * (h W_n + b_n)),  h' = n + z * (h - n)
 
     x_rz [n, 2H] (W_ir x + b_ir + b_hr, then the same for z), x_n [n, H] (W_in x + b_in); w_rz
-    [H, 2H] and w_n [H, H] are W_hh's parts transposed. With ``out`` (rows of preallocated
-    (rz, n, h W_n + b_n, h') tensors) the gates are kept there for the backward of PackedGRU.
+    [H, 2H] and w_n [H, H] are W_hh's parts transposed. Returns h' and the gates (rz, n,
+    h W_n + b_n) that the backward of PackedGRU reuses.
     """
-    rz_out, n_out, gh_n_out, h_out = out or (None, None, None, None)
     H = h.shape[1]
-    rz = torch.sigmoid(torch.addmm(x_rz, h, w_rz), out=rz_out)
-    gh_n = torch.addmm(b_n, h, w_n, out=gh_n_out)
-    n = torch.tanh(torch.addcmul(x_n, rz[:, :H], gh_n), out=n_out)
-    return torch.addcmul(n, rz[:, H:], h - n, out=h_out)
+    rz = torch.sigmoid(torch.addmm(x_rz, h, w_rz))
+    gh_n = torch.addmm(b_n, h, w_n)
+    n = torch.tanh(torch.addcmul(x_n, rz[:, :H], gh_n))
+    return torch.addcmul(n, rz[:, H:], h - n), rz, n, gh_n
 
 
 def gru_inputs(x_proj: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor):
@@ -283,19 +282,22 @@ def gru_inputs(x_proj: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor):
             b_hh[2 * H:])
 
 
-def packed_gru_forward(x_proj: torch.Tensor, batch_sizes: list[int], w_hh: torch.Tensor,
-                       b_hh: torch.Tensor) -> tuple[torch.Tensor, ...]:
+def packed_gru_forward(x_proj: torch.Tensor, batch_sizes: list[int], w_hh: torch.Tensor, b_hh: torch.Tensor,
+                       keep_gates: bool = False) -> tuple[torch.Tensor, ...]:
     """The GRU over packed sequences (PyTorch's PackedSequence layout: rows time-major, the
     sequences sorted longest first, ``batch_sizes[t]`` of them still running at step t), from a
-    zero state. Returns the gates r and z [R, 2H], n, h W_n + b_n and the outputs h' [R, H]."""
-    R, H = x_proj.shape[0], w_hh.shape[1]
+    zero state. Returns the outputs h' [R, H] and, with ``keep_gates``, r and z [R, 2H], n and
+    h W_n + b_n for the backward."""
     x_rz, x_n, w_rz, w_n, b_n = gru_inputs(x_proj, w_hh, b_hh)
-    kept = (x_proj.new_empty(R, 2 * H), x_proj.new_empty(R, H), x_proj.new_empty(R, H), x_proj.new_empty(R, H))
-    h = x_proj.new_zeros(batch_sizes[0], H)
-    for x_rz_t, x_n_t, *out in zip(x_rz.split(batch_sizes), x_n.split(batch_sizes),
-                                   *(k.split(batch_sizes) for k in kept), strict=True):
-        h = gru_step(x_rz_t, x_n_t, h[: len(x_n_t)], w_rz, w_n, b_n, out)
-    return kept
+    h = x_proj.new_zeros(batch_sizes[0], w_hh.shape[1])
+    steps = []
+    for x_rz_t, x_n_t in zip(x_rz.split(batch_sizes), x_n.split(batch_sizes), strict=True):
+        steps.append(gru_step(x_rz_t, x_n_t, h[: len(x_n_t)], w_rz, w_n, b_n))
+        h = steps[-1][0]
+    # (Fresh tensors per step, joined once: faster than writing each step into preallocated rows.)
+    if not keep_gates:
+        return (torch.cat([step[0] for step in steps]),)
+    return tuple(torch.cat(kept) for kept in zip(*steps, strict=True))
 
 
 def previous_rows(h: torch.Tensor, batch_sizes: list[int]) -> torch.Tensor:
@@ -311,13 +313,13 @@ class PackedGRU(torch.autograd.Function):
     """The recurrent part of a GRU over packed sequences with a hand-written backward
     (backpropagation through time): autograd would record some ten small operations per step
     and replay them one by one; here the gates are kept from the forward pass, the backward
-    loop does one matrix product and five products of rows per step, and the weight gradients
+    loop does one matrix product and a few products of rows per step, and the weight gradients
     are one product over all rows at the end. Equal to nn.GRU's gradients to float rounding
     (tests/test_vbc.py)."""
 
     @staticmethod
     def forward(ctx, x_proj, w_hh, b_hh, batch_sizes):
-        rz, n, gh_n, h = packed_gru_forward(x_proj, batch_sizes, w_hh, b_hh)
+        h, rz, n, gh_n = packed_gru_forward(x_proj, batch_sizes, w_hh, b_hh, keep_gates=True)
         ctx.batch_sizes = batch_sizes
         ctx.save_for_backward(rz, n, gh_n, h, w_hh)
         return h
@@ -328,22 +330,22 @@ class PackedGRU(torch.autograd.Function):
         batch_sizes, H = ctx.batch_sizes, h.shape[1]
         h_prev = previous_rows(h, batch_sizes)
         r, z = rz[:, :H], rz[:, H:]
-        # What dL/dh' is multiplied by on its way to the pre-activations of n and z, and from
-        # n's to r's: elementwise, for all steps at once.
+        # What dL/dh' is multiplied by on its way to the pre-activation of n, and what
+        # (dL/d pre-n, dL/dh', dL/d pre-n) are multiplied by to give dL/d(h W_hh + b_hh) of r, z
+        # and n: elementwise, for all steps at once.
         to_n = (1 - z) * (1 - n * n)
-        to_z = (h_prev - n) * z * (1 - z)
-        n_to_r = gh_n * r * (1 - r)
-        d_gh, d_xn = h.new_empty(len(h), 3 * H), torch.empty_like(n)  # dL/d(h W_hh + b_hh), dL/d(x_n)
-        d_h = h.new_zeros(batch_sizes[0], H)  # dL/dh of the running sequences, carried back in time
-        rows = [t.split(batch_sizes) for t in (grad_h, to_n, to_z, n_to_r, r, z, d_xn, d_gh[:, :H],
-                                                d_gh[:, H: 2 * H], d_gh[:, 2 * H:], d_gh)]
-        for g, a_n, a_z, n_r, r_t, z_t, dxn, dr, dz, dn, dgh in reversed(list(zip(*rows, strict=True))):
-            d = d_h[: len(g)].add_(g)
-            d_n = torch.mul(d, a_n, out=dxn)
-            torch.mul(d_n, n_r, out=dr)
-            torch.mul(d, a_z, out=dz)
-            torch.mul(d_n, r_t, out=dn)
-            torch.addmm(d * z_t, dgh, w_hh, out=d_h[: len(g)])
+        to_gh = torch.cat([gh_n * r * (1 - r), (h_prev - n) * z * (1 - z), r], 1)
+        d_h = grad_h.new_zeros(0, H)  # dL/dh of the running sequences, carried back in time
+        d_gh, d_xn = [], []  # per step, last first: dL/d(h W_hh + b_hh) and dL/d(x_n)
+        rows = [t.split(batch_sizes) for t in (grad_h, to_n, to_gh, z)]
+        for g, a_n, a_gh, z_t in reversed(list(zip(*rows, strict=True))):
+            # dL/dh': from this step's output, and from later steps where the sequence runs on.
+            d = d_h + g if len(d_h) == len(g) else torch.cat([d_h + g[: len(d_h)], g[len(d_h):]])
+            d_n = d * a_n
+            d_gh.append(torch.cat([d_n, d, d_n], 1).mul_(a_gh))
+            d_xn.append(d_n)
+            d_h = torch.addmm(d * z_t, d_gh[-1], w_hh)
+        d_gh, d_xn = torch.cat(d_gh[::-1]), torch.cat(d_xn[::-1])
         d_x = torch.cat([d_gh[:, : 2 * H], d_xn], 1)
         return d_x, d_gh.t() @ h_prev, d_gh.sum(0), None
 
@@ -355,6 +357,8 @@ def gru_sequences(gru: nn.GRU, x: torch.Tensor, batch_sizes: list[int]) -> torch
         packed = torch.nn.utils.rnn.PackedSequence(x, torch.as_tensor(batch_sizes))
         return gru(packed)[0].data
     x_proj = F.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)  # every step's input projection in one product
+    if not torch.is_grad_enabled():  # the target network: no gates to keep
+        return packed_gru_forward(x_proj, batch_sizes, gru.weight_hh_l0, gru.bias_hh_l0)[0]
     return PackedGRU.apply(x_proj, gru.weight_hh_l0, gru.bias_hh_l0, batch_sizes)
 
 
@@ -365,7 +369,7 @@ class AgentNetwork(nn.Module):
     ``sequences(inputs [F, N, I], batch_sizes)`` runs whole episodes: frames packed time-major
     (``pack_episodes``), N agents each; the GRU does not depend on the messages, so every step
     of it runs before any message is made. ``step(inputs [E, N, I], h [E*N, H])`` runs one step
-    of E envs while acting and returns c, which is also the next hidden state.
+    of E envs while acting (no gradients) and returns c, which is also the next hidden state.
     ``heads(c, messages, importance)`` gives local Q [..., N, A], and, when asked for, the
     messages [..., N, A] and importance logits [..., N] (None otherwise).
     """
@@ -387,10 +391,26 @@ class AgentNetwork(nn.Module):
         return gru_sequences(self.gru, x, [size * N for size in batch_sizes]).view(F_, N, self.hidden_dim)
 
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-        x = F.relu(self.fc_in(inputs)).reshape(h.shape)
-        x_proj = F.linear(x, self.gru.weight_ih_l0, self.gru.bias_ih_l0)
-        x_rz, x_n, w_rz, w_n, b_n = gru_inputs(x_proj, self.gru.weight_hh_l0, self.gru.bias_hh_l0)
-        return gru_step(x_rz, x_n, h, w_rz, w_n, b_n).view(*inputs.shape[:-1], -1)
+        w = self.acting_weights()
+        x = F.relu(F.linear(inputs, *w["fc_in"])).view(h.shape)
+        x_rz = F.linear(x, *w["x_rz"]).add_(w["b_hrz"])
+        return gru_step(x_rz, F.linear(x, *w["x_n"]), h, *w["recurrent"])[0].view(*inputs.shape[:-1], -1)
+
+    def acting_weights(self) -> dict[str, torch.Tensor]:
+        """The weights as ``step`` reads them: views of the parameters, made once (acting runs
+        every step, and slicing the GRU's weights cost as much as its arithmetic). They stay
+        current: the optimiser and load_state_dict change the parameters in place."""
+        key = self.gru.weight_hh_l0.data_ptr()  # a move to another device makes new parameters
+        if getattr(self, "_acting_weights", (None,))[0] != key:
+            gru, H = self.gru, self.hidden_dim
+            with torch.no_grad():
+                weights = {"fc_in": (self.fc_in.weight, self.fc_in.bias),
+                           "x_rz": (gru.weight_ih_l0[: 2 * H], gru.bias_ih_l0[: 2 * H]),
+                           "x_n": (gru.weight_ih_l0[2 * H:], gru.bias_ih_l0[2 * H:]), "b_hrz": gru.bias_hh_l0[: 2 * H],
+                           "recurrent": (gru.weight_hh_l0[: 2 * H].t(), gru.weight_hh_l0[2 * H:].t(),
+                                         gru.bias_hh_l0[2 * H:])}
+            self._acting_weights = (key, weights)
+        return self._acting_weights[1]
 
     def heads(self, c: torch.Tensor, messages: bool = True, importance: bool = False):
         return (self.fc_q(c), self.encoder(c) if messages else None,
