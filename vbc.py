@@ -258,28 +258,29 @@ def resolve_args(args: Args, n_agents: int) -> Args:
 
 # ----------------------------------------------------------------------------- agent network
 
-def gru_step(x_rz: torch.Tensor, x_n: torch.Tensor, h: torch.Tensor, w_rz: torch.Tensor, w_n: torch.Tensor,
-             b_n: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """One step of PyTorch's GRU cell, from the input's parts of the gates' pre-activations:
+def gru_step(x_g: torch.Tensor, x_n: torch.Tensor, h: torch.Tensor, w_hh_t: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """One step of PyTorch's GRU cell,
 
-        r, z = sigmoid(x_rz + h W_rz),  n = tanh(x_n + r * (h W_n + b_n)),  h' = n + z * (h - n)
+        r, z = sigmoid(W_i{r,z} x + b_i{r,z} + W_h{r,z} h + b_h{r,z})
+        n = tanh(W_in x + b_in + r * (W_hn h + b_hn)),   h' = n + z * (h - n),
 
-    x_rz [n, 2H] (W_ir x + b_ir + b_hr, then the same for z), x_n [n, H] (W_in x + b_in); w_rz
-    [H, 2H] and w_n [H, H] are W_hh's parts transposed. Returns h' and the gates (rz, n,
-    h W_n + b_n) that the backward of PackedGRU reuses.
+    in five operations: one product gives every gate's part that depends on h, with x_g [n, 3H]
+    (the input's parts of r and z, and b_hn) as its offset; x_n [n, H] = W_in x + b_in, w_hh_t =
+    W_hh transposed [H, 3H]. Returns h' and the gates (r and z, n, W_hn h + b_hn) that the
+    backward of PackedGRU reuses.
     """
     H = h.shape[1]
-    rz = torch.sigmoid(torch.addmm(x_rz, h, w_rz))
-    gh_n = torch.addmm(b_n, h, w_n)
-    n = torch.tanh(torch.addcmul(x_n, rz[:, :H], gh_n))
-    return torch.addcmul(n, rz[:, H:], h - n), rz, n, gh_n
+    g = torch.addmm(x_g, h, w_hh_t)
+    rz = torch.sigmoid(g[:, : 2 * H])
+    n = torch.tanh(torch.addcmul(x_n, rz[:, :H], g[:, 2 * H:]))
+    return torch.lerp(n, h, rz[:, H:]), rz, n, g[:, 2 * H:]
 
 
-def gru_inputs(x_proj: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor):
-    """x_proj = W_ih x + b_ih [.., 3H] and nn.GRU's recurrent weights as gru_step takes them."""
-    H = w_hh.shape[1]
-    return (x_proj[..., : 2 * H] + b_hh[: 2 * H], x_proj[..., 2 * H:], w_hh[: 2 * H].t(), w_hh[2 * H:].t(),
-            b_hh[2 * H:])
+def gru_inputs(x_proj: torch.Tensor, b_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(x_g, x_n) of gru_step from the input's projection x_proj = W_ih x + b_ih [R, 3H]."""
+    H = x_proj.shape[1] // 3
+    x_g = torch.cat([x_proj[:, : 2 * H] + b_hh[: 2 * H], b_hh[2 * H:].expand(len(x_proj), H)], 1)
+    return x_g, x_proj[:, 2 * H:]
 
 
 def packed_gru_forward(x_proj: torch.Tensor, batch_sizes: list[int], w_hh: torch.Tensor, b_hh: torch.Tensor,
@@ -288,11 +289,13 @@ def packed_gru_forward(x_proj: torch.Tensor, batch_sizes: list[int], w_hh: torch
     sequences sorted longest first, ``batch_sizes[t]`` of them still running at step t), from a
     zero state. Returns the outputs h' [R, H] and, with ``keep_gates``, r and z [R, 2H], n and
     h W_n + b_n for the backward."""
-    x_rz, x_n, w_rz, w_n, b_n = gru_inputs(x_proj, w_hh, b_hh)
-    h = x_proj.new_zeros(batch_sizes[0], w_hh.shape[1])
+    x_g, x_n = gru_inputs(x_proj, b_hh)
+    h, w_hh_t = x_proj.new_zeros(batch_sizes[0], w_hh.shape[1]), w_hh.t()
     steps = []
-    for x_rz_t, x_n_t in zip(x_rz.split(batch_sizes), x_n.split(batch_sizes), strict=True):
-        steps.append(gru_step(x_rz_t, x_n_t, h[: len(x_n_t)], w_rz, w_n, b_n))
+    for x_g_t, x_n_t in zip(x_g.split(batch_sizes), x_n.split(batch_sizes), strict=True):
+        if len(h) > len(x_n_t):  # some sequences have ended
+            h = h[: len(x_n_t)]
+        steps.append(gru_step(x_g_t, x_n_t, h, w_hh_t))
         h = steps[-1][0]
     # (Fresh tensors per step, joined once: faster than writing each step into preallocated rows.)
     if not keep_gates:
@@ -393,22 +396,19 @@ class AgentNetwork(nn.Module):
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         w = self.acting_weights()
         x = F.relu(F.linear(inputs, *w["fc_in"])).view(h.shape)
-        x_rz = F.linear(x, *w["x_rz"]).add_(w["b_hrz"])
-        return gru_step(x_rz, F.linear(x, *w["x_n"]), h, *w["recurrent"])[0].view(*inputs.shape[:-1], -1)
+        x_g, x_n = gru_inputs(F.linear(x, *w["x_proj"]), w["b_hh"])
+        return gru_step(x_g, x_n, h, w["w_hh_t"])[0].view(*inputs.shape[:-1], -1)
 
-    def acting_weights(self) -> dict[str, torch.Tensor]:
-        """The weights as ``step`` reads them: views of the parameters, made once (acting runs
-        every step, and slicing the GRU's weights cost as much as its arithmetic). They stay
-        current: the optimiser and load_state_dict change the parameters in place."""
+    def acting_weights(self) -> dict:
+        """The weights as ``step`` reads them, made once (acting runs every step, and making
+        them cost as much as its arithmetic); views of the parameters, so they stay current:
+        the optimiser and load_state_dict change the parameters in place."""
         key = self.gru.weight_hh_l0.data_ptr()  # a move to another device makes new parameters
         if getattr(self, "_acting_weights", (None,))[0] != key:
-            gru, H = self.gru, self.hidden_dim
+            gru = self.gru
             with torch.no_grad():
-                weights = {"fc_in": (self.fc_in.weight, self.fc_in.bias),
-                           "x_rz": (gru.weight_ih_l0[: 2 * H], gru.bias_ih_l0[: 2 * H]),
-                           "x_n": (gru.weight_ih_l0[2 * H:], gru.bias_ih_l0[2 * H:]), "b_hrz": gru.bias_hh_l0[: 2 * H],
-                           "recurrent": (gru.weight_hh_l0[: 2 * H].t(), gru.weight_hh_l0[2 * H:].t(),
-                                         gru.bias_hh_l0[2 * H:])}
+                weights = {"fc_in": (self.fc_in.weight, self.fc_in.bias), "x_proj": (gru.weight_ih_l0, gru.bias_ih_l0),
+                           "b_hh": gru.bias_hh_l0, "w_hh_t": gru.weight_hh_l0.t()}
             self._acting_weights = (key, weights)
         return self._acting_weights[1]
 
