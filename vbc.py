@@ -15,7 +15,9 @@ Read top to bottom:
    makes from the global state).
 4. Who talks to whom: full communication, none, SchedNet's top-k, and VBC's Algorithm 1
    (an agent unsure of its local decision asks; agents whose message varies enough reply).
-5. The episode replay buffer, which stores only the steps that happened.
+5. The episode replay buffer, which stores only the steps that happened and hands out batches
+   packed time-major (as PyTorch's PackedSequence), and the GRU run over such a batch with a
+   hand-written backward (nn.GRU's own is slow on the CPU).
 6. The loss: double-Q TD error of Q_tot plus lambda times the variance of every message (the
    paper's target is a plain max over the target network; double Q is the authors' code).
 7. Acting (training: full communication, epsilon-greedy), greedy evaluation through the
@@ -258,113 +260,6 @@ def resolve_args(args: Args, n_agents: int) -> Args:
 
 # ----------------------------------------------------------------------------- agent network
 
-def gru_step(x_g: torch.Tensor, x_n: torch.Tensor, h: torch.Tensor, w_hh_t: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """One step of PyTorch's GRU cell,
-
-        r, z = sigmoid(W_i{r,z} x + b_i{r,z} + W_h{r,z} h + b_h{r,z})
-        n = tanh(W_in x + b_in + r * (W_hn h + b_hn)),   h' = n + z * (h - n),
-
-    in five operations: one product gives every gate's part that depends on h, with x_g [n, 3H]
-    (the input's parts of r and z, and b_hn) as its offset; x_n [n, H] = W_in x + b_in, w_hh_t =
-    W_hh transposed [H, 3H]. Returns h' and the gates (r and z, n, W_hn h + b_hn) that the
-    backward of PackedGRU reuses.
-    """
-    H = h.shape[1]
-    g = torch.addmm(x_g, h, w_hh_t)
-    rz = torch.sigmoid(g[:, : 2 * H])
-    n = torch.tanh(torch.addcmul(x_n, rz[:, :H], g[:, 2 * H:]))
-    return torch.lerp(n, h, rz[:, H:]), rz, n, g[:, 2 * H:]
-
-
-def gru_inputs(x_proj: torch.Tensor, b_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(x_g, x_n) of gru_step from the input's projection x_proj = W_ih x + b_ih [R, 3H]."""
-    H = x_proj.shape[1] // 3
-    x_g = torch.cat([x_proj[:, : 2 * H] + b_hh[: 2 * H], b_hh[2 * H:].expand(len(x_proj), H)], 1)
-    return x_g, x_proj[:, 2 * H:]
-
-
-def packed_gru_forward(x_proj: torch.Tensor, batch_sizes: list[int], w_hh: torch.Tensor, b_hh: torch.Tensor,
-                       keep_gates: bool = False) -> tuple[torch.Tensor, ...]:
-    """The GRU over packed sequences (PyTorch's PackedSequence layout: rows time-major, the
-    sequences sorted longest first, ``batch_sizes[t]`` of them still running at step t), from a
-    zero state. Returns the outputs h' [R, H] and, with ``keep_gates``, r and z [R, 2H], n and
-    h W_n + b_n for the backward."""
-    x_g, x_n = gru_inputs(x_proj, b_hh)
-    h, w_hh_t = x_proj.new_zeros(batch_sizes[0], w_hh.shape[1]), w_hh.t()
-    steps = []
-    for x_g_t, x_n_t in zip(x_g.split(batch_sizes), x_n.split(batch_sizes), strict=True):
-        if len(h) > len(x_n_t):  # some sequences have ended
-            h = h[: len(x_n_t)]
-        steps.append(gru_step(x_g_t, x_n_t, h, w_hh_t))
-        h = steps[-1][0]
-    # (Fresh tensors per step, joined once: faster than writing each step into preallocated rows.)
-    if not keep_gates:
-        return (torch.cat([step[0] for step in steps]),)
-    return tuple(torch.cat(kept) for kept in zip(*steps, strict=True))
-
-
-def previous_rows(h: torch.Tensor, batch_sizes: list[int]) -> torch.Tensor:
-    """For every packed row, its sequence's state one step earlier (zero at the first step)."""
-    pieces, start = [h.new_zeros(batch_sizes[0], h.shape[1])], 0
-    for size, next_size in zip(batch_sizes[:-1], batch_sizes[1:], strict=True):
-        pieces.append(h[start: start + next_size])
-        start += size
-    return torch.cat(pieces)
-
-
-class PackedGRU(torch.autograd.Function):
-    """The recurrent part of a GRU over packed sequences with a hand-written backward
-    (backpropagation through time): autograd would record some ten small operations per step
-    and replay them one by one; here the gates are kept from the forward pass, the backward
-    loop does one matrix product and a few products of rows per step, and the weight gradients
-    are one product over all rows at the end. Equal to nn.GRU's gradients to float rounding
-    (tests/test_vbc.py)."""
-
-    @staticmethod
-    def forward(ctx, x_proj, w_hh, b_hh, batch_sizes):
-        h, rz, n, gh_n = packed_gru_forward(x_proj, batch_sizes, w_hh, b_hh, keep_gates=True)
-        ctx.batch_sizes = batch_sizes
-        ctx.save_for_backward(rz, n, gh_n, h, w_hh)
-        return h
-
-    @staticmethod
-    def backward(ctx, grad_h):
-        rz, n, gh_n, h, w_hh = ctx.saved_tensors
-        batch_sizes, H = ctx.batch_sizes, h.shape[1]
-        h_prev = previous_rows(h, batch_sizes)
-        r, z = rz[:, :H], rz[:, H:]
-        # What dL/dh' is multiplied by on its way to the pre-activation of n, and what
-        # (dL/d pre-n, dL/dh', dL/d pre-n) are multiplied by to give dL/d(h W_hh + b_hh) of r, z
-        # and n: elementwise, for all steps at once.
-        to_n = (1 - z) * (1 - n * n)
-        to_gh = torch.cat([gh_n * r * (1 - r), (h_prev - n) * z * (1 - z), r], 1)
-        d_h = grad_h.new_zeros(0, H)  # dL/dh of the running sequences, carried back in time
-        d_gh, d_xn = [], []  # per step, last first: dL/d(h W_hh + b_hh) and dL/d(x_n)
-        rows = [t.split(batch_sizes) for t in (grad_h, to_n, to_gh, z)]
-        for g, a_n, a_gh, z_t in reversed(list(zip(*rows, strict=True))):
-            # dL/dh': from this step's output, and from later steps where the sequence runs on.
-            d = d_h + g if len(d_h) == len(g) else torch.cat([d_h + g[: len(d_h)], g[len(d_h):]])
-            d_n = d * a_n
-            d_gh.append(torch.cat([d_n, d, d_n], 1).mul_(a_gh))
-            d_xn.append(d_n)
-            d_h = torch.addmm(d * z_t, d_gh[-1], w_hh)
-        d_gh, d_xn = torch.cat(d_gh[::-1]), torch.cat(d_xn[::-1])
-        d_x = torch.cat([d_gh[:, : 2 * H], d_xn], 1)
-        return d_x, d_gh.t() @ h_prev, d_gh.sum(0), None
-
-
-def gru_sequences(gru: nn.GRU, x: torch.Tensor, batch_sizes: list[int]) -> torch.Tensor:
-    """nn.GRU's outputs over packed sequences x [R, H_in] from a zero state: [R, H]. On a GPU,
-    cuDNN's fused GRU; on the CPU, PackedGRU, several times faster there than nn.GRU."""
-    if x.is_cuda:
-        packed = torch.nn.utils.rnn.PackedSequence(x, torch.as_tensor(batch_sizes))
-        return gru(packed)[0].data
-    x_proj = F.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)  # every step's input projection in one product
-    if not torch.is_grad_enabled():  # the target network: no gates to keep
-        return packed_gru_forward(x_proj, batch_sizes, gru.weight_hh_l0, gru.bias_hh_l0)[0]
-    return PackedGRU.apply(x_proj, gru.weight_hh_l0, gru.bias_hh_l0, batch_sizes)
-
-
 class AgentNetwork(nn.Module):
     """Shared by all agents: a local action generator (FC, GRU, FC -> local Q_i), the message
     encoder f_enc(c_i) and SchedNet's importance weight, all read from the GRU's output c_i.
@@ -394,23 +289,10 @@ class AgentNetwork(nn.Module):
         return gru_sequences(self.gru, x, [size * N for size in batch_sizes]).view(F_, N, self.hidden_dim)
 
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-        w = self.acting_weights()
-        x = F.relu(F.linear(inputs, *w["fc_in"])).view(h.shape)
-        x_g, x_n = gru_inputs(F.linear(x, *w["x_proj"]), w["b_hh"])
-        return gru_step(x_g, x_n, h, w["w_hh_t"])[0].view(*inputs.shape[:-1], -1)
-
-    def acting_weights(self) -> dict:
-        """The weights as ``step`` reads them, made once (acting runs every step, and making
-        them cost as much as its arithmetic); views of the parameters, so they stay current:
-        the optimiser and load_state_dict change the parameters in place."""
-        key = self.gru.weight_hh_l0.data_ptr()  # a move to another device makes new parameters
-        if getattr(self, "_acting_weights", (None,))[0] != key:
-            gru = self.gru
-            with torch.no_grad():
-                weights = {"fc_in": (self.fc_in.weight, self.fc_in.bias), "x_proj": (gru.weight_ih_l0, gru.bias_ih_l0),
-                           "b_hh": gru.bias_hh_l0, "w_hh_t": gru.weight_hh_l0.t()}
-            self._acting_weights = (key, weights)
-        return self._acting_weights[1]
+        x = F.relu(self.fc_in(inputs)).view(h.shape)
+        gru = self.gru
+        x_g, x_n = gru_inputs(F.linear(x, gru.weight_ih_l0, gru.bias_ih_l0), gru.bias_hh_l0)
+        return gru_step(x_g, x_n, h, gru.weight_hh_l0.t())[0].view(*inputs.shape[:-1], -1)
 
     def heads(self, c: torch.Tensor, messages: bool = True, importance: bool = False):
         return (self.fc_q(c), self.encoder(c) if messages else None,
@@ -623,6 +505,118 @@ def pack_episodes(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray
     batch["last_actions"][batch["next_frame"]] = batch["actions"]
     batch["batch_sizes"] = batch_sizes
     return batch
+
+
+# ----------------------------------------------------------------------------- the GRU over packed episodes
+
+# nn.GRU's own CPU loop is slow to train through (autograd replays some ten small operations per
+# step); these compute the same GRU over a packed batch with a hand-written backward.
+
+def gru_step(x_g: torch.Tensor, x_n: torch.Tensor, h: torch.Tensor, w_hh_t: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """One step of PyTorch's GRU cell,
+
+        r, z = sigmoid(W_i{r,z} x + b_i{r,z} + W_h{r,z} h + b_h{r,z})
+        n = tanh(W_in x + b_in + r * (W_hn h + b_hn)),   h' = n + z * (h - n),
+
+    in five operations: one product gives every gate's part that depends on h, with x_g [n, 3H]
+    (the input's parts of r and z, and b_hn) as its offset; x_n [n, H] = W_in x + b_in, w_hh_t =
+    W_hh transposed [H, 3H]. Returns h' and the gates (r and z, n, W_hn h + b_hn) that the
+    backward of PackedGRU reuses.
+    """
+    H = h.shape[1]
+    g = torch.addmm(x_g, h, w_hh_t)
+    rz = torch.sigmoid(g[:, : 2 * H])
+    n = torch.tanh(torch.addcmul(x_n, rz[:, :H], g[:, 2 * H:]))
+    return torch.lerp(n, h, rz[:, H:]), rz, n, g[:, 2 * H:]
+
+
+def gru_inputs(x_proj: torch.Tensor, b_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(x_g, x_n) of gru_step from the input's projection x_proj = W_ih x + b_ih [R, 3H]."""
+    H = x_proj.shape[1] // 3
+    x_g = torch.cat([x_proj[:, : 2 * H] + b_hh[: 2 * H], b_hh[2 * H:].expand(len(x_proj), H)], 1)
+    return x_g, x_proj[:, 2 * H:]
+
+
+def packed_gru_forward(x_proj: torch.Tensor, batch_sizes: list[int], w_hh: torch.Tensor, b_hh: torch.Tensor,
+                       keep_gates: bool = False) -> tuple[torch.Tensor, ...]:
+    """The GRU over packed sequences (PyTorch's PackedSequence layout: rows time-major, the
+    sequences sorted longest first, ``batch_sizes[t]`` of them still running at step t), from a
+    zero state. Returns the outputs h' [R, H] and, with ``keep_gates``, r and z [R, 2H], n and
+    h W_n + b_n for the backward."""
+    x_g, x_n = gru_inputs(x_proj, b_hh)
+    h, w_hh_t = x_proj.new_zeros(batch_sizes[0], w_hh.shape[1]), w_hh.t()
+    steps = []
+    for x_g_t, x_n_t in zip(x_g.split(batch_sizes), x_n.split(batch_sizes), strict=True):
+        if len(h) > len(x_n_t):  # some sequences have ended
+            h = h[: len(x_n_t)]
+        steps.append(gru_step(x_g_t, x_n_t, h, w_hh_t))
+        h = steps[-1][0]
+    # (Fresh tensors per step, joined once: faster than writing each step into preallocated rows.)
+    if not keep_gates:
+        return (torch.cat([step[0] for step in steps]),)
+    return tuple(torch.cat(kept) for kept in zip(*steps, strict=True))
+
+
+def previous_rows(h: torch.Tensor, batch_sizes: list[int]) -> torch.Tensor:
+    """For every packed row, its sequence's state one step earlier (zero at the first step)."""
+    pieces, start = [h.new_zeros(batch_sizes[0], h.shape[1])], 0
+    for size, next_size in zip(batch_sizes[:-1], batch_sizes[1:], strict=True):
+        pieces.append(h[start: start + next_size])
+        start += size
+    return torch.cat(pieces)
+
+
+class PackedGRU(torch.autograd.Function):
+    """The recurrent part of a GRU over packed sequences with a hand-written backward
+    (backpropagation through time): autograd would record some ten small operations per step
+    and replay them one by one; here the gates are kept from the forward pass, the backward
+    loop does one matrix product and a few products of rows per step, and the weight gradients
+    are one product over all rows at the end. Equal to nn.GRU's gradients to float rounding
+    (tests/test_vbc.py)."""
+
+    @staticmethod
+    def forward(ctx, x_proj, w_hh, b_hh, batch_sizes):
+        h, rz, n, gh_n = packed_gru_forward(x_proj, batch_sizes, w_hh, b_hh, keep_gates=True)
+        ctx.batch_sizes = batch_sizes
+        ctx.save_for_backward(rz, n, gh_n, h, w_hh)
+        return h
+
+    @staticmethod
+    def backward(ctx, grad_h):
+        rz, n, gh_n, h, w_hh = ctx.saved_tensors
+        batch_sizes, H = ctx.batch_sizes, h.shape[1]
+        h_prev = previous_rows(h, batch_sizes)
+        r, z = rz[:, :H], rz[:, H:]
+        # What dL/dh' is multiplied by on its way to the pre-activation of n, and what
+        # (dL/d pre-n, dL/dh', dL/d pre-n) are multiplied by to give dL/d(h W_hh + b_hh) of r, z
+        # and n: elementwise, for all steps at once.
+        to_n = (1 - z) * (1 - n * n)
+        to_gh = torch.cat([gh_n * r * (1 - r), (h_prev - n) * z * (1 - z), r], 1)
+        d_h = grad_h.new_zeros(0, H)  # dL/dh of the running sequences, carried back in time
+        d_gh, d_xn = [], []  # per step, last first: dL/d(h W_hh + b_hh) and dL/d(x_n)
+        rows = [t.split(batch_sizes) for t in (grad_h, to_n, to_gh, z)]
+        for g, a_n, a_gh, z_t in reversed(list(zip(*rows, strict=True))):
+            # dL/dh': from this step's output, and from later steps where the sequence runs on.
+            d = d_h + g if len(d_h) == len(g) else torch.cat([d_h + g[: len(d_h)], g[len(d_h):]])
+            d_n = d * a_n
+            d_gh.append(torch.cat([d_n, d, d_n], 1).mul_(a_gh))
+            d_xn.append(d_n)
+            d_h = torch.addmm(d * z_t, d_gh[-1], w_hh)
+        d_gh, d_xn = torch.cat(d_gh[::-1]), torch.cat(d_xn[::-1])
+        d_x = torch.cat([d_gh[:, : 2 * H], d_xn], 1)
+        return d_x, d_gh.t() @ h_prev, d_gh.sum(0), None
+
+
+def gru_sequences(gru: nn.GRU, x: torch.Tensor, batch_sizes: list[int]) -> torch.Tensor:
+    """nn.GRU's outputs over packed sequences x [R, H_in] from a zero state: [R, H]. On a GPU,
+    cuDNN's fused GRU; on the CPU, PackedGRU, several times faster there than nn.GRU."""
+    if x.is_cuda:
+        packed = torch.nn.utils.rnn.PackedSequence(x, torch.as_tensor(batch_sizes))
+        return gru(packed)[0].data
+    x_proj = F.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)  # every step's input projection in one product
+    if not torch.is_grad_enabled():  # the target network: no gates to keep
+        return packed_gru_forward(x_proj, batch_sizes, gru.weight_hh_l0, gru.bias_hh_l0)[0]
+    return PackedGRU.apply(x_proj, gru.weight_hh_l0, gru.bias_hh_l0, batch_sizes)
 
 
 # ----------------------------------------------------------------------------- the learner
