@@ -405,3 +405,30 @@ def test_rows_with_other_keys_share_one_csv(tmp_path):
     assert list(csv.DictReader(open(tmp_path / "t.csv"))) == [
         {"env": "navigation", "distance": "0.4", "catches": ""},
         {"env": "predator_prey", "distance": "", "catches": "3.0"}]
+
+
+def test_compare_runs_reads_learning_per_step_and_time_to_a_win_rate(tmp_path):
+    from eval import compare_runs
+
+    steps = [0, 100, 200, 300]
+    for seed, (wins, minutes) in enumerate([([0.0, 0.5, 0.8, 0.9], 3.0), ([0.0, 0.9, 0.7, 0.7], 3.0)], start=1):
+        make_run(tmp_path / "old", "3m", "vdn", seed, steps,
+                 {"win_rate": wins, "wall_time": [60 * minutes * k for k in range(4)], "steps_per_second": [0, 10] * 2})
+    for seed, wins in enumerate([[0.0, 0.8, 0.8, 0.8], [0.1, 0.2, 0.3, 0.6]], start=1):
+        make_run(tmp_path / "new", "3m", "vdn", seed, steps,
+                 {"win_rate": wins, "wall_time": [30.0 * k for k in range(4)], "steps_per_second": [0, 20] * 2})
+    args = compare_runs.CompareArgs(before=str(tmp_path / "old"), after=str(tmp_path / "new"), method="vdn",
+                                    envs=("3m",), last=2, out=str(tmp_path / "cmp"))
+    before, after = compare_runs.compare(args)
+    assert before["final_win_rates"] == "0.850 0.700" and before["final_mean"] == pytest.approx(0.775)
+    assert after["final_mean"] == pytest.approx((0.8 + 0.45) / 2)
+    assert before["welch_p"] == pytest.approx(stats.ttest_ind([0.85, 0.7], [0.8, 0.45], equal_var=False).pvalue)
+    # First 80%: old seeds at steps 200 and 100 (minutes 6 and 3), new seed 1 at 100 (0.5 min), seed 2 never.
+    assert (before["reached"], before["median_steps_to_reach"], before["median_minutes_to_reach"]) == (2, 150, 4.5)
+    assert (after["reached"], after["median_steps_to_reach"], after["median_minutes_to_reach"]) == (1, 100, 0.5)
+    assert after["steps_per_second"] == 20
+    compare_runs.plot(args)
+    assert os.path.getsize(tmp_path / "cmp.png") > 0
+    with pytest.raises(ValueError, match="no vdn runs on 2s3z in"):
+        compare_runs.compare(compare_runs.CompareArgs(before=str(tmp_path / "old"), after=str(tmp_path / "new"),
+                                                      method="vdn", envs=("2s3z",)))
