@@ -282,6 +282,7 @@ class AgentNetwork(nn.Module):
             nn.Linear(hidden_dim, message_hidden_dim), nn.LeakyReLU(), nn.Linear(message_hidden_dim, n_actions),
         )
         self.importance = nn.Linear(hidden_dim, 1)  # SchedNet's weight generator (unused otherwise)
+        self.register_buffer("gate_mask", gru_gate_mask(hidden_dim), persistent=False)  # for gru_inputs
 
     def sequences(self, inputs: torch.Tensor, batch_sizes: list[int]) -> torch.Tensor:
         F_, N = inputs.shape[:2]
@@ -291,7 +292,7 @@ class AgentNetwork(nn.Module):
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         x = F.relu(self.fc_in(inputs)).view(h.shape)
         gru = self.gru
-        x_g, x_n = gru_inputs(F.linear(x, gru.weight_ih_l0, gru.bias_ih_l0), gru.bias_hh_l0)
+        x_g, x_n = gru_inputs(F.linear(x, gru.weight_ih_l0, gru.bias_ih_l0), gru.bias_hh_l0, self.gate_mask)
         return gru_step(x_g, x_n, h, gru.weight_hh_l0.t())[0].view(*inputs.shape[:-1], -1)
 
     def heads(self, c: torch.Tensor, messages: bool = True, importance: bool = False):
@@ -530,11 +531,14 @@ def gru_step(x_g: torch.Tensor, x_n: torch.Tensor, h: torch.Tensor, w_hh_t: torc
     return torch.lerp(n, h, rz[:, H:]), rz, n, g[:, 2 * H:]
 
 
-def gru_inputs(x_proj: torch.Tensor, b_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(x_g, x_n) of gru_step from the input's projection x_proj = W_ih x + b_ih [R, 3H]."""
-    H = x_proj.shape[1] // 3
-    x_g = torch.cat([x_proj[:, : 2 * H] + b_hh[: 2 * H], b_hh[2 * H:].expand(len(x_proj), H)], 1)
-    return x_g, x_proj[:, 2 * H:]
+def gru_inputs(x_proj: torch.Tensor, b_hh: torch.Tensor, gate_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(x_g, x_n) of gru_step from the input's projection x_proj = W_ih x + b_ih [R, 3H]:
+    x_g = b_hh + x_proj with the n part masked out (``gate_mask`` is 1 for r and z, 0 for n)."""
+    return torch.addcmul(b_hh, x_proj, gate_mask), x_proj[:, 2 * (x_proj.shape[1] // 3):]
+
+
+def gru_gate_mask(hidden_dim: int, device: torch.device | None = None) -> torch.Tensor:
+    return torch.cat([torch.ones(2 * hidden_dim, device=device), torch.zeros(hidden_dim, device=device)])
 
 
 def packed_gru_forward(x_proj: torch.Tensor, batch_sizes: list[int], w_hh: torch.Tensor, b_hh: torch.Tensor,
@@ -543,7 +547,7 @@ def packed_gru_forward(x_proj: torch.Tensor, batch_sizes: list[int], w_hh: torch
     sequences sorted longest first, ``batch_sizes[t]`` of them still running at step t), from a
     zero state. Returns the outputs h' [R, H] and, with ``keep_gates``, r and z [R, 2H], n and
     h W_n + b_n for the backward."""
-    x_g, x_n = gru_inputs(x_proj, b_hh)
+    x_g, x_n = gru_inputs(x_proj, b_hh, gru_gate_mask(w_hh.shape[1], x_proj.device))
     h, w_hh_t = x_proj.new_zeros(batch_sizes[0], w_hh.shape[1]), w_hh.t()
     steps = []
     for x_g_t, x_n_t in zip(x_g.split(batch_sizes), x_n.split(batch_sizes), strict=True):
