@@ -2,7 +2,7 @@
 
     python eval/benchmark_train.py                        # micro: acting and gradient steps (3s_vs_4z)
     python eval/benchmark_train.py --profile --markdown   # where a default training run spends its time
-    python eval/benchmark_train.py --baseline b6a152f     # both trees, micro and end to end, against the targets
+    python eval/benchmark_train.py --baseline b6a152f     # both trees (micro twice, alternating), end to end
 
 Micro: env steps/s of collecting (8 envs, full communication, epsilon 0.1; network, env step and
 building episodes, as training does) and ms per gradient step at batch 32 (sampling included) for
@@ -18,6 +18,7 @@ import csv
 import functools
 import importlib
 import json
+import math
 import os
 import subprocess
 import sys
@@ -279,20 +280,25 @@ def end_to_end(tree: str, seeds: tuple[int, ...], threads: int, a: argparse.Name
     return rates
 
 
-def measure_tree(label: str, tree: str, a: argparse.Namespace, tmp: str) -> dict[str, float]:
-    figures = {}
+def micro_figures(label: str, tree: str, a: argparse.Namespace, figures: dict[str, float]) -> None:
+    """The micro figures at one and two threads into ``figures``, keeping the better of this and
+    an earlier pass (the machine's speed drifts over minutes: passes alternate between the trees)."""
     for threads in (1, 2):
         print(f"[{label}] micro benchmark, {threads} thread(s), on {tree}", file=sys.stderr)
         result = micro_in(tree, threads, a)
-        figures[f"acting {threads}"] = result["acting"]
-        figures.update({f"{name} {threads}": ms for name, ms in result["grad_ms"].items()})
+        figures[f"acting {threads}"] = max(result["acting"], figures.get(f"acting {threads}", 0.0))
+        for name, ms in result["grad_ms"].items():
+            figures[f"{name} {threads}"] = min(ms, figures.get(f"{name} {threads}", math.inf))
+
+
+def end_to_end_figures(label: str, tree: str, a: argparse.Namespace, tmp: str, figures: dict[str, float]) -> None:
+    """The end-to-end figures (unless --skip-e2e) into ``figures``."""
     if not a.skip_e2e:
         print(f"[{label}] end to end ({a.e2e_steps:,} steps): two runs side by side, one thread each", file=sys.stderr)
         figures["e2e seed 1"], figures["e2e seed 2"] = end_to_end(tree, (1, 2), 1, a, tmp)
         figures["e2e mean"] = (figures["e2e seed 1"] + figures["e2e seed 2"]) / 2
         print(f"[{label}] end to end ({a.e2e_steps:,} steps): one run alone, two threads", file=sys.stderr)
         (figures["e2e alone"],) = end_to_end(tree, (1,), 2, a, tmp)
-    return figures
 
 
 def measures() -> list[tuple[str, str, bool, tuple[str, Callable[[float, float], bool]] | None]]:
@@ -329,8 +335,12 @@ def baseline(a: argparse.Namespace) -> None:
         try:
             subprocess.run(["git", "worktree", "add", "--detach", tree, a.baseline], cwd=ROOT, check=True,
                            stdout=subprocess.DEVNULL)
-            base = measure_tree(f"baseline {a.baseline}", tree, a, tmp)
-            new = measure_tree("new: this tree", ROOT, a, tmp)
+            base, new = {}, {}
+            for _ in range(2):  # alternating, so that a drift of the machine's speed favours neither
+                micro_figures(f"baseline {a.baseline}", tree, a, base)
+                micro_figures("new: this tree", ROOT, a, new)
+            end_to_end_figures(f"baseline {a.baseline}", tree, a, tmp, base)
+            end_to_end_figures("new: this tree", ROOT, a, tmp, new)
         finally:  # also on an error or Ctrl-C
             subprocess.run(["git", "worktree", "remove", "--force", tree], cwd=ROOT, capture_output=True)
             subprocess.run(["git", "worktree", "prune"], cwd=ROOT, capture_output=True)
