@@ -1,8 +1,8 @@
 """Two sets of runs of one method, the same envs and seeds, side by side: whether they learn the
 same per env step, and how soon each reaches a win rate in wall-clock time.
 
-    python eval/compare_runs.py --before results/runs_sc2_rule --after results/runs_speedup_check \
-        --method vbc_vdn --envs 3m 3s_vs_4z --out results/training_speed/learning
+    python eval/compare_runs.py --before results/runs_sc2_rule results/runs_speedup_check_b6a152f \
+        --after results/runs_speedup_check --method vbc_vdn --envs 3m 3s_vs_4z --out results/training_speed/learning
 
 For code that should compute the same thing faster (the learner's speed-up): the curves against
 env steps should overlap within their bands, the curves against minutes should not. Writes
@@ -35,10 +35,10 @@ from eval.runs import Run, aligned, final_values, find_runs, mean_ci, save_figur
 
 @dataclass
 class CompareArgs:
-    before: str
-    """run folders of the first set (e.g. the committed runs of older code)"""
-    after: str
-    """run folders of the second set"""
+    before: tuple[str, ...]
+    """folders of the first set's runs (e.g. the committed runs of older code); several may be given"""
+    after: tuple[str, ...]
+    """folders of the second set's runs"""
     method: str = "vbc_vdn"
     """the method both sets ran (its exp_name)"""
     envs: tuple[str, ...] = ("3m", "3s_vs_4z")
@@ -66,13 +66,13 @@ def compare(args: CompareArgs) -> list[dict]:
         chosen = {name: [r for r in runs if r.env == env and r.method == args.method] for name, runs in sets.items()}
         if not all(chosen.values()):
             raise ValueError(f"no {args.method} runs on {env} in " + " and ".join(
-                getattr(args, name) for name, runs in chosen.items() if not runs))
+                " + ".join(getattr(args, name)) for name, runs in chosen.items() if not runs))
         finals = {name: final_values(runs, "win_rate", args.last) for name, runs in chosen.items()}
         welch = stats.ttest_ind(finals["before"], finals["after"], equal_var=False).pvalue
         for name, runs in chosen.items():
             reach = np.array([first_reach(r, args.reach) for r in runs])
             mean, low, high = mean_ci(finals[name][:, None])
-            rows.append({"env": env, "set": name, "runs": getattr(args, name), "seeds": len(runs),
+            rows.append({"env": env, "set": name, "runs": " + ".join(getattr(args, name)), "seeds": len(runs),
                          "final_win_rates": " ".join(f"{v:.3f}" for v in finals[name]),
                          "final_mean": float(mean[0]), "final_low": float(low[0]), "final_high": float(high[0]),
                          "welch_p": float(welch), "reached": int(np.isfinite(reach[:, 0]).sum()),
@@ -118,7 +118,7 @@ def main() -> None:
              f"first {args.reach:.0%}: seeds, median step, median minute | env steps/s |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['env']} | {r['set']} (`{r['runs']}`) | {r['seeds']} | {r['final_win_rates']} | "
+        lines.append(f"| {r['env']} | {r['set']} ({r['runs']}) | {r['seeds']} | {r['final_win_rates']} | "
                      f"{r['final_mean']:.3f} [{r['final_low']:.3f}, {r['final_high']:.3f}] | {r['welch_p']:.2f} | "
                      f"{r['reached']}, {r['median_steps_to_reach']:,.0f}, {r['median_minutes_to_reach']:.1f} | "
                      f"{r['steps_per_second']:,.0f} |")

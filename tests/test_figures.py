@@ -417,7 +417,7 @@ def test_compare_runs_reads_learning_per_step_and_time_to_a_win_rate(tmp_path):
     for seed, wins in enumerate([[0.0, 0.8, 0.8, 0.8], [0.1, 0.2, 0.3, 0.6]], start=1):
         make_run(tmp_path / "new", "3m", "vdn", seed, steps,
                  {"win_rate": wins, "wall_time": [30.0 * k for k in range(4)], "steps_per_second": [0, 20] * 2})
-    args = compare_runs.CompareArgs(before=str(tmp_path / "old"), after=str(tmp_path / "new"), method="vdn",
+    args = compare_runs.CompareArgs(before=(str(tmp_path / "old"),), after=(str(tmp_path / "new"),), method="vdn",
                                     envs=("3m",), last=2, out=str(tmp_path / "cmp"))
     before, after = compare_runs.compare(args)
     assert before["final_win_rates"] == "0.850 0.700" and before["final_mean"] == pytest.approx(0.775)
@@ -429,6 +429,11 @@ def test_compare_runs_reads_learning_per_step_and_time_to_a_win_rate(tmp_path):
     assert after["steps_per_second"] == 20
     compare_runs.plot(args)
     assert os.path.getsize(tmp_path / "cmp.png") > 0
+    make_run(tmp_path / "more", "3m", "vdn", 3, steps, {"win_rate": [0.0, 0.0, 1.0, 1.0],
+                                                       "wall_time": [0.0] * 4, "steps_per_second": [0.0] * 4})
+    both = compare_runs.CompareArgs(before=(str(tmp_path / "old"), str(tmp_path / "more")), after=args.after,
+                                    method="vdn", envs=("3m",), last=2)
+    assert compare_runs.compare(both)[0]["final_win_rates"] == "0.850 0.700 1.000"  # a set from two folders
     with pytest.raises(ValueError, match="no vdn runs on 2s3z in"):
-        compare_runs.compare(compare_runs.CompareArgs(before=str(tmp_path / "old"), after=str(tmp_path / "new"),
+        compare_runs.compare(compare_runs.CompareArgs(before=(str(tmp_path / "old"),), after=(str(tmp_path / "new"),),
                                                       method="vdn", envs=("2s3z",)))
