@@ -299,10 +299,6 @@ class AgentNetwork(nn.Module):
         return (self.fc_q(c), self.encoder(c) if messages else None,
                 self.importance(c).squeeze(-1) if importance else None)
 
-    def forward(self, inputs: torch.Tensor, batch_sizes: list[int]):
-        """Every head over packed episodes: (local Q, messages, importance)."""
-        return self.heads(self.sequences(inputs, batch_sizes), messages=True, importance=True)
-
 
 def combine(local_q: torch.Tensor, messages: torch.Tensor, delivered: torch.Tensor) -> torch.Tensor:
     """The combiner: Q_i = local Q_i + sum over j of delivered[i, j] * f_enc(c_j). No parameters.
@@ -473,6 +469,11 @@ class EpisodeBuffer:
         return pack_episodes(chosen)
 
 
+def block_starts(sizes: np.ndarray) -> np.ndarray:
+    """Where each of blocks of these sizes begins when they are laid end to end."""
+    return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+
+
 def pack_episodes(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """A batch of episodes of different lengths holding only their real frames and steps, no padding.
 
@@ -489,12 +490,12 @@ def pack_episodes(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray
     frames = lengths + 1
     t_axis = np.arange(frames[0])
     batch_sizes = (frames[None, :] > t_axis[:, None]).sum(1)
-    frame_start = np.concatenate([[0], np.cumsum(batch_sizes)[:-1]])  # where each step's block begins
+    frame_start = block_starts(batch_sizes)  # where each step's block begins
     # Frame (t, b) of the packed batch, time-major; taken from the episodes laid end to end.
     t_frame, b_frame = np.nonzero(t_axis[:, None] < frames[None, :])
-    from_frames = np.concatenate([[0], np.cumsum(frames)[:-1]])[b_frame] + t_frame
+    from_frames = block_starts(frames)[b_frame] + t_frame
     t_step, b_step = np.nonzero(t_axis[:-1, None] < lengths[None, :])
-    from_steps = np.concatenate([[0], np.cumsum(lengths)[:-1]])[b_step] + t_step
+    from_steps = block_starts(lengths)[b_step] + t_step
     batch = {key: np.concatenate([ep[key] for ep in episodes])[from_frames] for key in ("obs", "state", "avail")}
     batch.update({key: np.concatenate([ep[key] for ep in episodes])[from_steps] for key in ("actions", "reward")})
     batch["actions"] = batch["actions"].astype(np.int64)
@@ -775,15 +776,18 @@ class EpisodeRecorder:
 
     FRAMES, STEPS = ("obs", "state", "avail"), ("actions", "reward")  # T + 1 frames, T steps
 
-    def __init__(self, num_envs: int, capacity: int = 64):
+    def __init__(self, num_envs: int, capacity: int | None = None):
         self.t = np.zeros(num_envs, dtype=np.int64)  # steps so far of each env's running episode
-        self.envs, self.capacity, self.arrays = np.arange(num_envs), capacity, {}
+        self.envs, self.arrays = np.arange(num_envs), {}
+        self.capacity = capacity or 64  # the env's episode limit; without one, grown as needed
 
     def record(self, **step: np.ndarray) -> None:
-        """This step's obs, state, avail (the frame the actions were chosen at) and actions, reward."""
+        """This step's obs, state, avail (the frame the actions were chosen at) and actions; the
+        reward follows with ``record_reward`` once the env has taken the step."""
         if not self.arrays:
             self.arrays = {k: np.zeros((len(self.t), self.capacity + 1, *v.shape[1:]), dtype=v.dtype)
                            for k, v in step.items()}
+            self.arrays["reward"] = np.zeros((len(self.t), self.capacity + 1), dtype=np.float32)
         if self.t.max() >= self.capacity:  # an env without a known episode limit ran longer: grow
             self.capacity *= 2
             self.arrays = {k: np.concatenate([v, np.zeros_like(v)], 1)[:, : self.capacity + 1]
@@ -793,9 +797,7 @@ class EpisodeRecorder:
         self.t += 1
 
     def record_reward(self, reward: np.ndarray) -> None:
-        """The reward of the step just recorded, once the env has taken it."""
-        if "reward" not in self.arrays:
-            self.arrays["reward"] = np.zeros(self.arrays["actions"].shape[:2], dtype=np.float32)
+        """The reward of the step just recorded."""
         self.arrays["reward"][self.envs, self.t - 1] = reward
 
     def finish(self, done: np.ndarray, info: dict) -> list[dict[str, np.ndarray]]:
@@ -1171,7 +1173,7 @@ def train(args: Args) -> str:
     acting = ActingState(*env.reset(seed=args.seed + progress["episodes"]),
                          h=torch.zeros(env.num_envs * env.n_agents, args.hidden_dim, device=device),
                          last_actions=np.zeros((env.num_envs, env.n_agents), dtype=np.int64),
-                         recorder=EpisodeRecorder(env.num_envs, getattr(env, "episode_limit", 0) or 64))
+                         recorder=EpisodeRecorder(env.num_envs, getattr(env, "episode_limit", None)))
     finished_training = {"episodes": 0, "won": 0, "return": 0.0}  # since the last evaluation
     session_start, wall_before, start_steps = time.perf_counter(), progress["wall_time"], progress["env_steps"]
     print(f"run folder: {run_dir}", flush=True)

@@ -59,44 +59,50 @@ def first_reach(run: Run, level: float) -> tuple[float, float]:
     return float(run.metrics["env_steps"][reached[0]]), float(run.metrics["wall_time"][reached[0]]) / 60
 
 
-def compare(args: CompareArgs) -> list[dict]:
+def chosen_runs(args: CompareArgs) -> dict[str, dict[str, list[Run]]]:
+    """{env: {"before": runs, "after": runs}} of ``args.method``, the folders read once; a
+    ValueError names the folders that lack an env's runs."""
     sets = {"before": find_runs(args.before), "after": find_runs(args.after)}
-    rows = []
+    chosen = {}
     for env in args.envs:
-        chosen = {name: [r for r in runs if r.env == env and r.method == args.method] for name, runs in sets.items()}
-        if not all(chosen.values()):
+        chosen[env] = {name: [r for r in runs if r.env == env and r.method == args.method]
+                       for name, runs in sets.items()}
+        if not all(chosen[env].values()):
             raise ValueError(f"no {args.method} runs on {env} in " + " and ".join(
-                " + ".join(getattr(args, name)) for name, runs in chosen.items() if not runs))
-        finals = {name: final_values(runs, "win_rate", args.last) for name, runs in chosen.items()}
+                " + ".join(getattr(args, name)) for name, runs in chosen[env].items() if not runs))
+    return chosen
+
+
+def compare(args: CompareArgs, chosen: dict[str, dict[str, list[Run]]]) -> list[dict]:
+    rows = []
+    for env, sets in chosen.items():
+        finals = {name: final_values(runs, "win_rate", args.last) for name, runs in sets.items()}
         welch = stats.ttest_ind(finals["before"], finals["after"], equal_var=False).pvalue
-        for name, runs in chosen.items():
+        for name, runs in sets.items():
             reach = np.array([first_reach(r, args.reach) for r in runs])
+            median_steps, median_minutes = (np.nanmedian(reach, axis=0) if np.isfinite(reach).any()
+                                            else (math.nan, math.nan))
             mean, low, high = mean_ci(finals[name][:, None])
             rows.append({"env": env, "set": name, "runs": " + ".join(getattr(args, name)), "seeds": len(runs),
                          "final_win_rates": " ".join(f"{v:.3f}" for v in finals[name]),
                          "final_mean": float(mean[0]), "final_low": float(low[0]), "final_high": float(high[0]),
                          "welch_p": float(welch), "reached": int(np.isfinite(reach[:, 0]).sum()),
-                         "median_steps_to_reach": float(np.nanmedian(reach[:, 0])) if np.isfinite(reach).any()
-                         else math.nan,
-                         "median_minutes_to_reach": float(np.nanmedian(reach[:, 1])) if np.isfinite(reach).any()
-                         else math.nan,
+                         "median_steps_to_reach": float(median_steps), "median_minutes_to_reach": float(median_minutes),
                          "steps_per_second": float(np.mean([r.metrics["steps_per_second"][-1] for r in runs]))})
     return rows
 
 
-def plot(args: CompareArgs) -> None:
-    sets = {"before": find_runs(args.before), "after": find_runs(args.after)}
+def plot(args: CompareArgs, chosen: dict[str, dict[str, list[Run]]]) -> None:
     colors = {"before": "tab:gray", "after": "tab:blue"}
-    fig, axes = plt.subplots(2, len(args.envs), figsize=(5 * len(args.envs), 7), squeeze=False)
-    for col, env in enumerate(args.envs):
+    fig, axes = plt.subplots(2, len(chosen), figsize=(5 * len(chosen), 7), squeeze=False)
+    for col, (env, sets) in enumerate(chosen.items()):
         for name, runs in sets.items():
-            chosen = [r for r in runs if r.env == env and r.method == args.method]
-            steps, values = aligned(chosen, "win_rate")
+            steps, values = aligned(runs, "win_rate")
             mean, low, high = mean_ci(values)
             top, bottom = axes[0, col], axes[1, col]
-            top.plot(steps, mean, color=colors[name], label=f"{name} ({len(chosen)} seeds)")
+            top.plot(steps, mean, color=colors[name], label=f"{name} ({len(runs)} seeds)")
             top.fill_between(steps, low, high, color=colors[name], alpha=0.2)
-            for k, run in enumerate(chosen):
+            for k, run in enumerate(runs):
                 bottom.plot(run.metrics["wall_time"] / 60, run.metrics["win_rate"], color=colors[name], lw=0.9,
                             label=name if k == 0 else None)
         axes[0, col].set(title=f"{env}: {args.method}", xlabel="env steps", ylabel="test win rate", ylim=(-0.02, 1.02))
@@ -110,10 +116,11 @@ def plot(args: CompareArgs) -> None:
 def main() -> None:
     args = tyro.cli(CompareArgs)
     try:
-        rows = compare(args)
+        chosen = chosen_runs(args)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
-    plot(args)
+    rows = compare(args, chosen)
+    plot(args, chosen)
     lines = [f"| env | set | seeds | last-{args.last} win rate of each seed | mean [95% CI] | Welch p | "
              f"first {args.reach:.0%}: seeds, median step, median minute | env steps/s |",
              "|---|---|---|---|---|---|---|---|"]

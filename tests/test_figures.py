@@ -419,7 +419,7 @@ def test_compare_runs_reads_learning_per_step_and_time_to_a_win_rate(tmp_path):
                  {"win_rate": wins, "wall_time": [30.0 * k for k in range(4)], "steps_per_second": [0, 20] * 2})
     args = compare_runs.CompareArgs(before=(str(tmp_path / "old"),), after=(str(tmp_path / "new"),), method="vdn",
                                     envs=("3m",), last=2, out=str(tmp_path / "cmp"))
-    before, after = compare_runs.compare(args)
+    before, after = compare_runs.compare(args, compare_runs.chosen_runs(args))
     assert before["final_win_rates"] == "0.850 0.700" and before["final_mean"] == pytest.approx(0.775)
     assert after["final_mean"] == pytest.approx((0.8 + 0.45) / 2)
     assert before["welch_p"] == pytest.approx(stats.ttest_ind([0.85, 0.7], [0.8, 0.45], equal_var=False).pvalue)
@@ -427,13 +427,14 @@ def test_compare_runs_reads_learning_per_step_and_time_to_a_win_rate(tmp_path):
     assert (before["reached"], before["median_steps_to_reach"], before["median_minutes_to_reach"]) == (2, 150, 4.5)
     assert (after["reached"], after["median_steps_to_reach"], after["median_minutes_to_reach"]) == (1, 100, 0.5)
     assert after["steps_per_second"] == 20
-    compare_runs.plot(args)
+    compare_runs.plot(args, compare_runs.chosen_runs(args))
     assert os.path.getsize(tmp_path / "cmp.png") > 0
     make_run(tmp_path / "more", "3m", "vdn", 3, steps, {"win_rate": [0.0, 0.0, 1.0, 1.0],
                                                        "wall_time": [0.0] * 4, "steps_per_second": [0.0] * 4})
     both = compare_runs.CompareArgs(before=(str(tmp_path / "old"), str(tmp_path / "more")), after=args.after,
                                     method="vdn", envs=("3m",), last=2)
-    assert compare_runs.compare(both)[0]["final_win_rates"] == "0.850 0.700 1.000"  # a set from two folders
+    from_two_folders = compare_runs.compare(both, compare_runs.chosen_runs(both))[0]
+    assert from_two_folders["final_win_rates"] == "0.850 0.700 1.000"
     with pytest.raises(ValueError, match="no vdn runs on 2s3z in"):
-        compare_runs.compare(compare_runs.CompareArgs(before=(str(tmp_path / "old"),), after=(str(tmp_path / "new"),),
-                                                      method="vdn", envs=("2s3z",)))
+        compare_runs.chosen_runs(compare_runs.CompareArgs(before=(str(tmp_path / "old"),),
+                                                          after=(str(tmp_path / "new"),), method="vdn", envs=("2s3z",)))
