@@ -122,6 +122,27 @@ def gradient_step_ms(env: object, episodes: list[dict[str, np.ndarray]], args: o
     return 1000 / per_second(lambda: learner.train_step(buffer.sample(32, rng)), seconds)
 
 
+def gru_floor_ms(env_name: str, env: object, episodes: list[dict[str, np.ndarray]],
+                 seconds: float) -> tuple[float, float]:
+    """ms of the GRU's work in one VDN gradient step at batch 32 (online forward and backward, target
+    forward), as the step runs it and with every packed row in one step: the same matrix products
+    and elementwise work without the per-step loop, a floor for any loop over time on this CPU."""
+    learner, buffer = make_learner(vbc.Args(env=env_name, comm="none", mixer="vdn"), env), vbc.EpisodeBuffer(200)
+    for ep in episodes:
+        buffer.add(ep)
+    batch = learner.batch_to_device(buffer.sample(32, np.random.default_rng(0)))
+    sizes = [size * env.n_agents for size in batch["batch_sizes"]]
+    online, target = learner.agent.gru, learner.target_agent.gru
+    x = torch.randn(sum(sizes), online.hidden_size, generator=torch.Generator().manual_seed(0), requires_grad=True)
+
+    def gru_work(batch_sizes: list[int]) -> None:
+        vbc.gru_sequences(online, x, batch_sizes).sum().backward()
+        with torch.no_grad():
+            vbc.gru_sequences(target, x, batch_sizes)
+    as_run, one_step = (per_second(lambda sizes=s: gru_work(sizes), seconds) for s in (sizes, [sum(sizes)]))
+    return 1000 / as_run, 1000 / one_step
+
+
 def micro(a: argparse.Namespace) -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, env {a.env}, vbc.py of {a.tree}")
     env = envs.make(a.env, num_envs=8, seed=0)
@@ -136,8 +157,13 @@ def micro(a: argparse.Namespace) -> None:
     for name, comm, mixer in (("vdn", "none", "vdn"), ("qmix", "none", "qmix"), ("vbc", "vbc", "vdn")):
         grad_ms[name] = gradient_step_ms(env, episodes, vbc.Args(env=a.env, comm=comm, mixer=mixer), a.seconds)
         print(f"learning ({name}: comm {comm}, mixer {mixer}): {grad_ms[name]:.1f} ms per gradient step, batch 32")
+    gru_ms = {}
+    if hasattr(vbc, "gru_sequences"):  # (trees before the packed batches lack it)
+        gru_ms["as_run"], gru_ms["one_step"] = gru_floor_ms(a.env, env, episodes, a.seconds)
+        print(f"the GRU's work in a VDN gradient step: {gru_ms['as_run']:.1f} ms as run, {gru_ms['one_step']:.1f} ms "
+              "with every row in one step (its products and elementwise work alone: a floor on this CPU)")
     print("RESULT " + json.dumps({"torch": torch.__version__, "threads": torch.get_num_threads(), "env": a.env,
-                                  "acting": acting, "grad_ms": grad_ms,
+                                  "acting": acting, "grad_ms": grad_ms, "gru_ms": gru_ms,
                                   "episode_length": {"mean": float(lengths.mean()), "max": int(lengths.max())}}))
 
 
