@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 import os
+import pickle
 import random
 import signal
 import sys
@@ -49,10 +51,10 @@ from tqdm import tqdm
 import envs
 from wrappers.comm_counter import CommCounter
 
-# 2 since combat battles default to StarCraft II's idle rule (auto_acquire), 3 since they default
-# to the maps' terrain; older runs keep what they ran with when loaded (upgrade_checkpoint). 4 since
-# the replay buffer is kept in replay files beside checkpoint.pt (EpisodeBuffer.save).
+# The format of checkpoint.pt and model.pt. Files of formats 1-3 (older vbc.py) are converted once
+# by scripts/migrate_run_files.py.
 CHECKPOINT_FORMAT = 4
+MIGRATE_COMMAND = "python scripts/migrate_run_files.py"
 
 
 @dataclass
@@ -439,15 +441,7 @@ class EpisodeBuffer:
                 os.remove(os.path.join(folder, name))
 
     def load(self, folder: str, saved: dict) -> None:
-        """The buffer as ``save`` left it, from its return value and the replay files in ``folder``;
-        a checkpoint of format 3 or older holds the episodes themselves (``saved["episodes"]``)."""
-        if "episodes" in saved:
-            self.episodes = [{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in ep.items()}
-                             for ep in saved["episodes"]]
-            self.next_slot, self.files, self.saved = saved["next_slot"], [], 0
-            full = len(self.episodes) == self.capacity
-            self.added = self.capacity + self.next_slot if full else len(self.episodes)
-            return
+        """The buffer as ``save`` left it, from its return value and the replay files in ``folder``."""
         self.next_slot, self.added, self.files = saved["next_slot"], saved["added"], saved["files"]
         kept = min(self.added, self.capacity)
         slots: list[dict | None] = [None] * kept
@@ -455,7 +449,7 @@ class EpisodeBuffer:
             path = os.path.join(folder, name)
             if not os.path.isfile(path):
                 raise ValueError(f"replay file {path!r}, which the checkpoint needs, is missing")
-            for g, ep in enumerate(torch.load(path, weights_only=True)["episodes"], start=first):
+            for g, ep in enumerate(load_without_pickle(path, "replay file")["episodes"], start=first):
                 if g >= self.added - kept:
                     slots[g % self.capacity] = {k: v.numpy() if isinstance(v, torch.Tensor) else v
                                                 for k, v in ep.items()}
@@ -941,21 +935,20 @@ def write_metrics_row(path: str, row: dict[str, float]) -> None:
 
 
 def restore_metrics(path: str, env_steps: int) -> None:
-    """metrics.csv of a resumed run: its rows up to ``env_steps`` (a run killed between writing an
-    evaluation's row and saving its checkpoint resumes from the earlier checkpoint and would repeat
-    the row), and every column of METRIC_FIELDS (a run begun by an older vbc.py lacks the newer
-    ones; its earlier rows get nan there)."""
+    """metrics.csv of a resumed run, cut to its rows up to ``env_steps``: a run killed between writing
+    an evaluation's row and saving its checkpoint resumes from the earlier checkpoint and would
+    repeat the row."""
     if not os.path.exists(path):
         return
     with open(path, newline="") as f:
         header, *rows = list(csv.reader(f))
+    if header[: len(METRIC_FIELDS)] != METRIC_FIELDS:
+        raise ValueError(f"{path!r} has the columns of an older vbc.py; convert its run folder once: "
+                         f"{MIGRATE_COMMAND} {os.path.dirname(path) or '.'}")
     kept = [r for r in rows if len(r) == len(header) and float(r[0]) <= env_steps]  # (a row cut by a kill: gone)
-    fields = METRIC_FIELDS + [k for k in header if k not in METRIC_FIELDS]
-    if len(kept) < len(rows) or fields != header:
-        by_name = [dict(zip(header, r, strict=True)) for r in kept]
-        kept = [[row.get(k, "nan") for k in fields] for row in by_name]
+    if len(kept) < len(rows):
         with open(path + ".tmp", "w", newline="") as f:
-            csv.writer(f).writerows([fields, *kept])
+            csv.writer(f).writerows([header, *kept])
         os.replace(path + ".tmp", path)
 
 
@@ -991,33 +984,38 @@ def save_model(path: str, learner: Learner, env_name: str, dims: dict, args: Arg
     save_atomically(payload, path)
 
 
-def load_checkpoint(path: str) -> dict:
-    """A checkpoint written by save_checkpoint; a clear error for a missing or corrupt file."""
+def load_without_pickle(path: str, kind: str = "checkpoint") -> object:
+    """torch.load with ``weights_only``: tensors, numbers, strings, lists and dicts, which is all
+    vbc.py writes. Model files are shared, and a pickled object could run any code when loaded,
+    so a file that holds one is refused before anything of it runs."""
     if not os.path.isfile(path):
-        raise ValueError(f"checkpoint {path!r} does not exist")
+        raise ValueError(f"{kind} {path!r} does not exist")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        if "GLOBAL" in str(error):  # torch names the Python object it would not build
+            raise ValueError(f"{kind} {path!r} refused: it holds Python objects that only pickle can load, and "
+                             "loading them could run code; vbc.py's files hold tensors and plain values only") from None
+        raise ValueError(f"{kind} {path!r} is corrupt or not a vbc.py file") from None
     except Exception as error:  # torch raises many kinds for a damaged file
-        raise ValueError(f"checkpoint {path!r} is corrupt or not a vbc.py checkpoint "
-                         f"({type(error).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") not in range(1, CHECKPOINT_FORMAT + 1):
-        raise ValueError(f"checkpoint {path!r} is not a vbc.py checkpoint of format 1 to {CHECKPOINT_FORMAT}")
-    return upgrade_checkpoint(payload)
+        raise ValueError(f"{kind} {path!r} is corrupt or not a vbc.py file ({type(error).__name__})") from None
 
 
-def upgrade_checkpoint(payload: dict) -> dict:
-    """An older payload as the current format, its battles unchanged: the combat defaults it ran
-    under are written into its env options. Format 1 had idle agents stand (SMAClite's rule; the
-    default since is StarCraft II's), formats 1 and 2 had open maps (the default since is the
-    maps' terrain, which only some maps have). Format 3 held the replay buffer itself (EpisodeBuffer.load)."""
-    if payload["format"] < CHECKPOINT_FORMAT:
-        env_kwargs = parse_env_kwargs(payload["args"].get("env_kwargs", "{}"))
-        if payload["format"] == 1 and payload["env"] in envs.combat_names():
-            env_kwargs.setdefault("auto_acquire", False)
-        if payload["format"] <= 2 and payload["env"] in envs.terrain_names():
-            env_kwargs.setdefault("terrain", False)
-        payload["args"] = {**payload["args"], "env_kwargs": json.dumps(env_kwargs)}
-        payload["format"] = CHECKPOINT_FORMAT
+def load_checkpoint(path: str) -> dict:
+    """A checkpoint.pt or model.pt written by vbc.py (``load_without_pickle``); a clear error for a
+    missing, corrupt, foreign or older file."""
+    payload = load_without_pickle(path)
+    if not isinstance(payload, dict) or not isinstance(payload.get("format"), int):
+        raise ValueError(f"checkpoint {path!r} is not a vbc.py checkpoint")
+    if 1 <= payload["format"] < CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint {path!r} was written by an older vbc.py (format {payload['format']}); "
+                         f"convert it once: {MIGRATE_COMMAND} {path}")
+    if payload["format"] != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint {path!r} has format {payload['format']}; this vbc.py reads format "
+                         f"{CHECKPOINT_FORMAT}")
+    missing = [k for k in ("env", "dims", "args", "agent", "mixer") if k not in payload]
+    if missing:
+        raise ValueError(f"checkpoint {path!r} lacks {', '.join(missing)}: not a checkpoint.pt or model.pt of vbc.py")
     return payload
 
 
@@ -1073,6 +1071,20 @@ class GreedyPolicy:
         return self.last
 
 
+def opponent_factory(path: str) -> Callable[[int, int, int], GreedyPolicy]:
+    """The saved model at ``path`` as an env's opponent (predator-prey's ``opponent``): a function
+    (n_agents, obs_dim, n_actions) -> the model playing one game greedily."""
+    return functools.partial(GreedyPolicy, path, 1)
+
+
+def make_env(name: str, num_envs: int, seed: int, options: dict):
+    """``envs.make`` with the env options of a run; an opponent named by its model file is built
+    here (envs/ never loads model files)."""
+    if isinstance(options.get("opponent"), str) and options["opponent"] != "heuristic":
+        options = {**options, "opponent": opponent_factory(options["opponent"])}
+    return envs.make(name, num_envs=num_envs, seed=seed, **options)
+
+
 def make_run_dir(args: Args) -> str:
     env_name = envs.canonical_name(args.env).replace(":", "_").replace("/", "_")
     name = f"{env_name}__{args.exp_name}__{args.seed}__{int(time.time())}"
@@ -1123,10 +1135,9 @@ def train(args: Args) -> str:
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
     rng = seed_everything(args.seed)
     env_kwargs = parse_env_kwargs(args.env_kwargs)
-    env = envs.make(args.env, num_envs=args.num_envs, seed=args.seed, **env_kwargs)
+    env = make_env(args.env, args.num_envs, args.seed, env_kwargs)
     args = resolve_args(args, env.n_agents)
-    eval_env = CommCounter(envs.make(args.env, num_envs=args.eval_episodes, seed=args.seed + 10_000, **env_kwargs),
-                           seed=args.seed)
+    eval_env = CommCounter(make_env(args.env, args.eval_episodes, args.seed + 10_000, env_kwargs), seed=args.seed)
     dims = {"n_agents": env.n_agents, "obs_dim": env.obs_dim, "state_dim": env.state_dim, "n_actions": env.n_actions}
     learner = Learner(args, env.n_agents, env.obs_dim, env.state_dim, env.n_actions, device)
     buffer = EpisodeBuffer(args.buffer_size)
@@ -1142,7 +1153,7 @@ def train(args: Args) -> str:
         learner.target_mixer.load_state_dict(resumed["target_mixer"])
         learner.optimizer.load_state_dict(resumed["optimizer"])
         buffer.load(os.path.join(os.path.dirname(os.path.abspath(args.resume)), "replay"), resumed["buffer"])
-        progress = {"episodes_since_train": 0, **resumed["progress"]}  # (checkpoints before it was kept lack it)
+        progress = resumed["progress"]
         rng.bit_generator.state = resumed["rng"]["numpy"]
         torch.set_rng_state(resumed["rng"]["torch"])
         random.setstate(resumed["rng"]["python"])

@@ -4,8 +4,12 @@ One team learns; the other is played by a heuristic: predators chase the nearest
 flee the nearest predator (and turn back towards the centre near the edge, where mpe2 starts
 to penalise them). ``PredatorPreyEnv(team="predators")`` (the default) trains the predators
 against heuristic prey; ``team="prey"`` the other way round (on the command line:
-``--env predator_prey --env-kwargs '{"team": "prey"}'``). ``opponent`` may instead name a
-vbc.py checkpoint trained on the other team (any method), which then plays it greedily.
+``--env predator_prey --env-kwargs '{"team": "prey"}'``). ``opponent`` may instead be a policy
+for the other team: a function ``(n_agents, obs_dim, n_actions) -> policy`` called once per game,
+the policy having ``act(obs [1, n, O], avail [1, n, A]) -> actions [1, n]`` and ``reset(done [1])``.
+vbc.py builds one from a saved model of any method trained on that team when ``--env-kwargs``
+names its file (``'{"opponent": "RUN/model.pt"}'``, ``vbc.make_env``): loading model files is
+the trainer's business, not the env's.
 
 The learning team's reward is the mean of its agents' mpe2 rewards (predators: +10 each per
 catch, shared; prey: -10 per catch and the boundary penalty). ``info["catches"]`` counts the
@@ -15,7 +19,8 @@ Discrete actions: 0 no-op, 1 left, 2 right, 3 down, 4 up.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 from pettingzoo import ParallelEnv
@@ -25,6 +30,17 @@ from wrappers.pettingzoo_adapter import PettingZooBatchEnv
 TEAMS = ("predators", "prey")
 ACTION_DIRECTIONS = np.array([[0.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
 EDGE = 0.8  # beyond this |x| or |y|, fleeing prey head back (mpe2 penalises prey beyond 0.9)
+
+
+class TeamPolicy(Protocol):
+    """What plays the other team when it is not the heuristic (e.g. vbc.GreedyPolicy)."""
+
+    def act(self, obs: np.ndarray, avail: np.ndarray) -> np.ndarray: ...
+
+    def reset(self, done: np.ndarray) -> None: ...
+
+
+Opponent = str | Callable[[int, int, int], TeamPolicy]  # "heuristic", or (n_agents, obs_dim, n_actions) -> policy
 
 
 def heuristic_actions(positions: np.ndarray, is_predator: np.ndarray) -> np.ndarray:
@@ -50,7 +66,7 @@ class TeamView(ParallelEnv):
     metadata = {"name": "predator_prey_team_v0"}
 
     def __init__(self, team: str = "predators", n_predators: int = 3, n_prey: int = 3, n_obstacles: int = 2,
-                 max_cycles: int = 25, opponent: str = "heuristic") -> None:
+                 max_cycles: int = 25, opponent: Opponent = "heuristic") -> None:
         if team not in TEAMS:
             raise ValueError(f"team must be one of {TEAMS}, got {team!r}")
         from mpe2 import simple_tag_v3  # imported on demand: mpe2 loads pygame
@@ -67,12 +83,13 @@ class TeamView(ParallelEnv):
         self.agents: list[str] = []
         self.state_space = self.inner.state_space
         self.opponent_policy = None
-        if opponent != "heuristic":  # a saved model of any method plays the other team
-            import vbc
-
+        if isinstance(opponent, str) and opponent != "heuristic":
+            raise ValueError(f"opponent must be 'heuristic' or a policy factory, got {opponent!r}; to play a saved "
+                             "model, pass its file in --env-kwargs to vbc.py or eval/, or build the factory "
+                             "with vbc.opponent_factory(path)")
+        if callable(opponent):
             obs_dim = max(int(np.prod(self.inner.observation_space(a).shape)) for a in self.opponents)
-            self.opponent_policy = vbc.GreedyPolicy(opponent, num_envs=1, n_agents=len(self.opponents),
-                                                    obs_dim=obs_dim, n_actions=5)
+            self.opponent_policy = opponent(len(self.opponents), obs_dim, 5)
             self._opponent_obs_dim = obs_dim
         self._observations: dict = {}
 
@@ -135,7 +152,7 @@ class PredatorPreyEnv(PettingZooBatchEnv):
     """``num_envs`` predator-prey games, one team learning (see the module docstring)."""
 
     def __init__(self, num_envs: int = 1, seed: int | None = None, team: str = "predators", n_predators: int = 3,
-                 n_prey: int = 3, n_obstacles: int = 2, max_cycles: int = 25, opponent: str = "heuristic") -> None:
+                 n_prey: int = 3, n_obstacles: int = 2, max_cycles: int = 25, opponent: Opponent = "heuristic") -> None:
         if team not in TEAMS:
             raise ValueError(f"team must be one of {TEAMS}, got {team!r}")
         super().__init__(lambda: TeamView(team, n_predators, n_prey, n_obstacles, max_cycles, opponent),

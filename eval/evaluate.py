@@ -23,7 +23,6 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import envs  # noqa: E402
 import vbc  # noqa: E402
 from wrappers.comm_counter import CommCounter  # noqa: E402
 
@@ -75,7 +74,7 @@ def evaluate_settings(eval_args: EvalArgs) -> list[dict[str, float]]:
     for d1 in d1s:
         for d2 in d2s:
             learner.args = dataclasses.replace(run_args, comm=comm, delta1=d1, delta2=d2, schednet_k=k)
-            env = CommCounter(envs.make(env_name, num_envs=eval_args.episodes, seed=eval_args.seed, **env_options),
+            env = CommCounter(vbc.make_env(env_name, eval_args.episodes, eval_args.seed, env_options),
                               drop_prob=eval_args.drop_prob, seed=eval_args.seed)
             result = vbc.evaluate(learner, env, eval_args.episodes, seed=eval_args.seed)
             results.append({"delta1": d1, "delta2": d2, **result})

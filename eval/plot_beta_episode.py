@@ -50,7 +50,7 @@ def communication_by_step(path: str, episodes: int, seed: int) -> tuple[np.ndarr
     """g_t / R for each test episode (rows) and step (columns; NaN after the episode ended)."""
     learner, run_args = vbc.load_learner(path)
     kwargs = vbc.parse_env_kwargs(run_args.env_kwargs)
-    env = CommCounter(envs.make(run_args.env, num_envs=episodes, seed=seed, **kwargs), seed=seed)
+    env = CommCounter(vbc.make_env(run_args.env, episodes, seed, kwargs), seed=seed)
     pairs_possible = env.n_agents * (env.n_agents - 1)
     per_step: list[np.ndarray] = []
 

@@ -47,7 +47,7 @@ class MatchArgs:
 
 def play(predators: str, prey: str, episodes: int, seed: int) -> dict[str, float]:
     """Mean catches per episode and the models' beta for one pairing."""
-    view = TeamView(team="predators", opponent=prey)
+    view = TeamView(team="predators", opponent=prey if prey == "heuristic" else vbc.opponent_factory(prey))
     policy = None
     if predators != "heuristic":
         obs_dim = max(int(np.prod(view.observation_space(a).shape)) for a in view.possible_agents)

@@ -90,11 +90,14 @@ def test_matches_between_models_and_heuristics(checkpoints):
     assert both["reference_catches"] == reference["catches"]  # the same episodes
     assert 0.0 <= both["beta_predators"] <= 1.0 and 0.0 <= both["beta_prey"] <= 1.0
     assert both["normalized_score"] == pytest.approx(both["catches"] / reference["catches"])
-    # A saved team as the opponent inside the training env.
-    env = envs.make("predator_prey", num_envs=1, seed=0, opponent=checkpoints["prey"])
+    # A saved team as the opponent inside the training env: vbc builds it from the file that
+    # --env-kwargs names; envs/ itself takes only "heuristic" or a policy factory.
+    env = vbc.make_env("predator_prey", 1, 0, {"opponent": checkpoints["prey"]})
     env.step(np.zeros((1, 3), dtype=np.int64))
+    with pytest.raises(ValueError, match="opponent must be 'heuristic' or a policy factory"):
+        envs.make("predator_prey", num_envs=1, seed=0, opponent=checkpoints["prey"])
 
 
 def test_a_model_of_the_wrong_team_is_refused(checkpoints):
     with pytest.raises(ValueError, match="was trained with .* on other observations"):
-        TeamView(team="predators", opponent=checkpoints["predators"])
+        TeamView(team="predators", opponent=vbc.opponent_factory(checkpoints["predators"]))

@@ -189,19 +189,6 @@ def test_checkpoints_append_only_new_episodes_and_rebuild_the_buffer_exactly(tmp
         vbc.EpisodeBuffer(capacity=3).load(folder, saves[-1])
 
 
-def test_a_checkpoint_of_format_3_still_gives_its_buffer(tmp_path):
-    buffer = vbc.EpisodeBuffer(capacity=2)
-    for k, length in enumerate([2, 5, 3]):
-        buffer.add(episode(length, terminated=k == 1, value=k))
-    old = {"episodes": [{k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in ep.items()}
-                        for ep in buffer.episodes], "next_slot": buffer.next_slot}
-    restored = vbc.EpisodeBuffer(capacity=2)
-    restored.load(str(tmp_path), old)
-    assert_same_buffers(restored, buffer)
-    restored.add(episode(1, terminated=True, value=9))  # the oldest (episode 1, in slot 1) goes first
-    assert restored.episodes[1]["reward"].tolist() == [9.0]
-
-
 def test_a_packed_batch_holds_the_real_frames_time_major_longest_first():
     episodes = [episode(2, terminated=True, value=0.0), episode(4, terminated=False, value=1.0),
                 episode(1, terminated=True, value=2.0)]
@@ -495,58 +482,22 @@ def test_resume_drops_the_row_of_an_evaluation_whose_checkpoint_was_not_saved(tm
     assert logged == [(int(r["env_steps"]), pytest.approx(float(r["win_rate"]))) for r in rows]
 
 
-def test_a_resumed_metrics_file_loses_rows_after_the_checkpoint_and_gains_newer_columns(tmp_path):
+def test_a_resumed_metrics_file_loses_the_rows_after_its_checkpoint(tmp_path):
     path = str(tmp_path / "metrics.csv")
-    old_fields = ["env_steps", "episodes", "win_rate", "return", "beta", "td_loss", "var_loss", "epsilon",
-                  "wall_time", "steps_per_second", "distance"]  # vbc.py before train_* and an env's own column
+    fields = vbc.METRIC_FIELDS + ["distance"]  # an env's own column after the common ones
+
+    def row(env_steps: int, distance: float) -> list:
+        return [env_steps] + [1.0] * (len(vbc.METRIC_FIELDS) - 1) + [distance]
     with open(path, "w", newline="") as f:
-        csv.writer(f).writerows([old_fields, [0, 0, 0.0, 1.0, 0.5, "nan", "nan", 1.0, 1.0, 0.0, 3.0],
-                                 [200, 9, 0.5, 2.0, 0.4, 0.1, 0.01, 0.9, 2.0, 100.0, 2.5],
-                                 [400, 18, 0.75, 3.0, 0.3, 0.1, 0.01, 0.8, 3.0, 100.0, 2.0], [60]])
+        csv.writer(f).writerows([fields, row(0, 3.0), row(200, 2.5), row(400, 2.0), [60]])
     # The checkpoint was at 200: the row at 400 is made again after the resume; "60" is what a kill
     # left of a row being written.
     vbc.restore_metrics(path, env_steps=200)
     rows = list(csv.DictReader(open(path)))
-    assert list(rows[0]) == vbc.METRIC_FIELDS + ["distance"]
+    assert list(rows[0]) == fields
     assert [r["env_steps"] for r in rows] == ["0", "200"] and rows[1]["distance"] == "2.5"
-    assert all(r["train_win_rate"] == r["train_return"] == "nan" for r in rows)
-    vbc.write_metrics_row(path, {**{k: 1.0 for k in vbc.METRIC_FIELDS}, "distance": 1.5})
-    assert list(csv.DictReader(open(path)))[-1]["train_return"] == "1.0"
-
-
-def test_a_run_saved_before_the_idle_rule_changed_keeps_smaclites_rule(tmp_path):
-    run_dir = short_run(tmp_path, total_timesteps=200)
-    checkpoint = os.path.join(run_dir, "checkpoint.pt")
-    payload = torch.load(checkpoint, weights_only=False)
-    torch.save({**payload, "format": 1, "args": {**payload["args"], "env_kwargs": "{}"}}, checkpoint)
-    # Format 1: combat battles then defaulted to standing idle agents; the run goes on under that rule.
-    assert json.loads(vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"]) == {"auto_acquire": False}
-    vbc.train(args(resume=checkpoint, total_timesteps=400))
-    assert json.loads(json.load(open(os.path.join(run_dir, "args.json")))["env_kwargs"]) == {"auto_acquire": False}
-    assert vbc.load_checkpoint(checkpoint)["format"] == vbc.CHECKPOINT_FORMAT
-    signal_game = {**payload, "env": "signal", "format": 1, "args": {**payload["args"], "env": "signal"}}
-    torch.save(signal_game, checkpoint)  # not a battle: nothing to keep
-    assert vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"] == "{}"
-    torch.save({**payload, "format": 99}, checkpoint)
-    with pytest.raises(ValueError, match="is not a vbc.py checkpoint of format 1 to 4"):
-        vbc.load_checkpoint(checkpoint)
-
-
-def test_a_run_saved_before_terrain_became_the_default_keeps_an_open_map(tmp_path):
-    run_dir = short_run(tmp_path, total_timesteps=200)
-    checkpoint = os.path.join(run_dir, "checkpoint.pt")
-    payload = torch.load(checkpoint, weights_only=False)
-    # Formats 1 and 2 had open maps; on a map with terrain the loaded run says terrain false, ...
-    for old_format, expected in ((2, {"terrain": False}), (1, {"auto_acquire": False, "terrain": False})):
-        torch.save({**payload, "env": "2s3z", "format": old_format, "args": {**payload["args"], "env": "2s3z"}},
-                   checkpoint)
-        assert json.loads(vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"]) == expected
-    # ... on an open map nothing changes, so its runs keep their names; a run's own choice stays.
-    torch.save({**payload, "format": 2}, checkpoint)
-    assert json.loads(vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"]) == {}
-    chosen = {**payload["args"], "env": "2s3z", "env_kwargs": json.dumps({"terrain": True})}
-    torch.save({**payload, "env": "2s3z", "format": 2, "args": chosen}, checkpoint)
-    assert json.loads(vbc.load_checkpoint(checkpoint)["args"]["env_kwargs"]) == {"terrain": True}
+    vbc.write_metrics_row(path, {**{k: 7.0 for k in vbc.METRIC_FIELDS}, "distance": 1.5})
+    assert list(csv.DictReader(open(path)))[-1]["distance"] == "1.5"
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path):
@@ -554,9 +505,17 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
         vbc.load_checkpoint(str(tmp_path / "nope.pt"))
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"not a checkpoint at all")
-    with pytest.raises(ValueError, match="is corrupt or not a vbc.py checkpoint"):
+    with pytest.raises(ValueError, match="is corrupt or not a vbc.py file"):
         vbc.train(args(resume=str(corrupt)))
     run_dir = short_run(tmp_path, total_timesteps=200)
+    payload = torch.load(os.path.join(run_dir, "checkpoint.pt"), weights_only=True)
+    other = str(tmp_path / "other.pt")
+    torch.save({**payload, "format": 99}, other)
+    with pytest.raises(ValueError, match="has format 99; this vbc.py reads format 4"):
+        vbc.load_checkpoint(other)
+    torch.save({k: v for k, v in payload.items() if k != "args"}, other)
+    with pytest.raises(ValueError, match="lacks args: not a checkpoint.pt or model.pt of vbc.py"):
+        vbc.load_learner(other)
     with pytest.raises(ValueError, match="is from env '3m', not '2s3z'"):
         vbc.train(args(env="2s3z", resume=os.path.join(run_dir, "checkpoint.pt")))
     with pytest.raises(ValueError, match="holds only a trained model; resume from the run's checkpoint.pt"):

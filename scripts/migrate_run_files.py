@@ -1,0 +1,129 @@
+"""Convert the run files of an older vbc.py to today's formats, once:
+
+    python scripts/migrate_run_files.py results/              # every run folder below a folder
+    python scripts/migrate_run_files.py RUN_FOLDER/model.pt   # one file
+
+checkpoint.pt and model.pt of formats 1-3 become format 4 with their battles unchanged: the
+combat defaults they ran under are written into their env options (format 1 had idle agents
+stand, SMAClite's rule, where the default since is StarCraft II's ``auto_acquire``; formats 1
+and 2 had open maps, where the default since is the map's terrain). A checkpoint that held its
+replay buffer moves it into replay/ beside it. metrics.csv files without the columns of
+``vbc.METRIC_FIELDS`` (train_win_rate and train_return came later) get them, as nan. Current
+files are left as they are; every change is printed. Files load without pickle: tensors, plain
+values and, for the oldest checkpoints, numpy arrays, nothing that could run code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import envs  # noqa: E402
+import vbc  # noqa: E402
+
+# What torch.load may build besides tensors and plain values: numpy arrays, which the replay
+# buffers of the oldest checkpoints hold (torch's documented allowlist for them; no code runs).
+NUMPY_GLOBALS = [np._core.multiarray._reconstruct, np.ndarray, np.dtype,
+                 *[type(np.dtype(t)) for t in (np.float32, np.float64, np.int64, np.int32, np.bool_, np.uint8)]]
+
+
+def load_old_file(path: str) -> dict:
+    with torch.serialization.safe_globals(NUMPY_GLOBALS):
+        return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def upgraded_env_kwargs(payload: dict) -> str:
+    """The run's env options with the combat defaults of its format written in."""
+    options = vbc.parse_env_kwargs(payload["args"].get("env_kwargs", "{}"))
+    if payload["format"] == 1 and payload["env"] in envs.combat_names():
+        options.setdefault("auto_acquire", False)
+    if payload["format"] <= 2 and payload["env"] in envs.terrain_names():
+        options.setdefault("terrain", False)
+    return json.dumps(options)
+
+
+def migrate_checkpoint(path: str) -> str | None:
+    """A checkpoint.pt or model.pt as format 4 (in place); what changed, or None if it was current."""
+    payload = load_old_file(path)
+    if not isinstance(payload, dict) or payload.get("format") not in range(1, vbc.CHECKPOINT_FORMAT + 1):
+        raise ValueError(f"{path!r} is not a checkpoint.pt or model.pt of vbc.py")
+    old_format = payload["format"]
+    if old_format == vbc.CHECKPOINT_FORMAT:
+        return None
+    payload["args"] = {**payload["args"], "env_kwargs": upgraded_env_kwargs(payload)}
+    change = f"format {old_format} -> {vbc.CHECKPOINT_FORMAT}, env options {payload['args']['env_kwargs']}"
+    replay_folder = os.path.join(os.path.dirname(path), "replay")
+    old_buffer = payload.get("buffer")
+    if old_buffer is not None and "episodes" in old_buffer:  # the buffer itself, not its replay files
+        episodes = [{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in ep.items()}
+                    for ep in old_buffer["episodes"]]
+        buffer = vbc.EpisodeBuffer(payload["args"]["buffer_size"])
+        # Slots as they were (sampling picks by slot, so a resumed run stays exact): a full buffer's
+        # oldest episode is in the slot the next one takes.
+        buffer.episodes, buffer.next_slot = episodes, old_buffer["next_slot"]
+        full = len(episodes) == buffer.capacity
+        buffer.added = buffer.capacity + buffer.next_slot if full else len(episodes)
+        payload["buffer"] = buffer.save(replay_folder)
+        change += f", {len(episodes)} replay episodes into {replay_folder}"
+    if "progress" in payload:  # a checkpoint: the counter of episodes since the last gradient step came later
+        payload["progress"].setdefault("episodes_since_train", 0)
+    payload["format"] = vbc.CHECKPOINT_FORMAT
+    vbc.save_atomically(payload, path)
+    return change
+
+
+def migrate_metrics(path: str) -> str | None:
+    """metrics.csv with every column of METRIC_FIELDS (missing ones nan), in place; what changed or None."""
+    with open(path, newline="") as f:
+        header, *rows = list(csv.reader(f))
+    fields = vbc.METRIC_FIELDS + [k for k in header if k not in vbc.METRIC_FIELDS]
+    if fields == header:
+        return None
+    by_name = [dict(zip(header, r, strict=True)) for r in rows if len(r) == len(header)]
+    with open(path + ".tmp", "w", newline="") as f:
+        csv.writer(f).writerows([fields, *[[row.get(k, "nan") for k in fields] for row in by_name]])
+    os.replace(path + ".tmp", path)
+    return f"columns {', '.join(k for k in fields if k not in header)} added (nan)"
+
+
+def run_files(paths: list[str]) -> list[str]:
+    """The checkpoint.pt, model.pt and metrics.csv files named or found below the folders named."""
+    found = []
+    for path in paths:
+        if os.path.isfile(path):
+            found.append(path)
+        elif os.path.isdir(path):
+            for folder, _, names in sorted(os.walk(path)):
+                found += [os.path.join(folder, n) for n in sorted(names)
+                          if n in ("checkpoint.pt", "model.pt", "metrics.csv")]
+        else:
+            raise SystemExit(f"error: {path!r} is neither a file nor a folder")
+    return found
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("paths", nargs="+", help="run files, or folders to search for run folders")
+    files = run_files(parser.parse_args().paths)
+    changed = 0
+    for path in files:
+        try:
+            change = migrate_metrics(path) if path.endswith(".csv") else migrate_checkpoint(path)
+        except (ValueError, OSError, RuntimeError) as error:
+            raise SystemExit(f"error: {path}: {error}") from None
+        if change:
+            changed += 1
+            print(f"{path}: {change}")
+    print(f"{changed} of {len(files)} run files converted")
+
+
+if __name__ == "__main__":
+    main()

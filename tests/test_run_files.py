@@ -1,0 +1,146 @@
+"""Run files: model files that could run code are refused everywhere they are read, and the
+one-time migration of files written by an older vbc.py (scripts/migrate_run_files.py)."""
+
+import csv
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import vbc
+from tests.test_vbc import assert_same_buffers, episode, short_run
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts"))
+import migrate_run_files as migrate  # noqa: E402
+
+
+class RunsCode:
+    """Pickles as a call of os.system: what a crafted model file can do when unpickled."""
+
+    def __init__(self, marker: str):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+@pytest.fixture(scope="module")
+def signal_model(tmp_path_factory) -> str:
+    run_dir = vbc.train(vbc.Args(env="signal", total_timesteps=200, eval_interval=100, eval_episodes=4, num_envs=2,
+                                 batch_size=2, train_every_episodes=1, run_dir=str(tmp_path_factory.mktemp("run"))))
+    return os.path.join(run_dir, "model.pt")
+
+
+def crafted(path: str, marker: str, like: str) -> str:
+    """A model file like ``like`` whose networks' weights are an object that runs a command."""
+    payload = torch.load(like, weights_only=True)
+    torch.save({**payload, "agent": RunsCode(marker)}, path)
+    return path
+
+
+def test_a_model_file_that_would_run_code_is_refused_everywhere_and_its_code_never_runs(tmp_path, signal_model,
+                                                                                      monkeypatch):
+    from eval import evaluate, plot_beta_episode, predator_prey_match, render_battles, tradeoff
+
+    marker = str(tmp_path / "the_code_ran")
+    evil = crafted(str(tmp_path / "model.pt"), marker, signal_model)
+    refused = "refused: it holds Python objects that only pickle can load"
+    with pytest.raises(ValueError, match=refused):
+        vbc.train(vbc.Args(env="signal", resume=evil, run_dir=str(tmp_path)))
+    with pytest.raises(ValueError, match=refused):
+        evaluate.evaluate_settings(evaluate.EvalArgs(checkpoint=evil, episodes=2))
+    with pytest.raises(ValueError, match=refused):  # predator-prey's opponent, named in --env-kwargs
+        vbc.make_env("predator_prey", 1, 0, {"opponent": evil})
+    scripts = [(evaluate, ["--checkpoint", evil]), (tradeoff, ["--checkpoint", evil]),
+               (plot_beta_episode, ["--models", evil]), (render_battles, ["--model", evil]),
+               (predator_prey_match, ["--predators", evil]), (predator_prey_match, ["--prey", evil])]
+    for script, argv in scripts:
+        monkeypatch.setattr(sys, "argv", [script.__file__, *argv, *(["--out", str(tmp_path / "out")]
+                                                                    if script in (tradeoff, plot_beta_episode,
+                                                                                  render_battles) else [])])
+        with pytest.raises(SystemExit, match=refused):
+            script.main()
+    assert not os.path.exists(marker)
+    torch.load(evil, weights_only=False)  # the file is what it claims: unpickled, its command runs
+    assert os.path.exists(marker)
+
+
+def test_an_older_file_names_the_migration_and_the_migration_keeps_its_battles(tmp_path):
+    run_dir = short_run(tmp_path, total_timesteps=200)
+    checkpoint = os.path.join(run_dir, "checkpoint.pt")
+    payload = torch.load(checkpoint, weights_only=True)
+    old_progress = {k: v for k, v in payload["progress"].items() if k != "episodes_since_train"}
+    # Format 1: combat battles then had idle agents stand (SMAClite's rule) on open maps.
+    torch.save({**payload, "format": 1, "args": {**payload["args"], "env_kwargs": "{}"}, "progress": old_progress},
+               checkpoint)
+    with pytest.raises(ValueError, match=r"older vbc.py \(format 1\); convert it once: "
+                                         r"python scripts/migrate_run_files.py .*checkpoint.pt"):
+        vbc.train(vbc.Args(resume=checkpoint, total_timesteps=400))
+    assert migrate.run_files([run_dir]) == [os.path.join(run_dir, n) for n in ("checkpoint.pt", "metrics.csv",
+                                                                                "model.pt")]
+    assert "format 1 -> 4" in migrate.migrate_checkpoint(checkpoint)
+    assert migrate.migrate_checkpoint(checkpoint) is None  # once is enough
+    migrated = vbc.load_checkpoint(checkpoint)
+    assert json.loads(migrated["args"]["env_kwargs"]) == {"auto_acquire": False}  # 3m is an open map
+    assert migrated["progress"]["episodes_since_train"] == 0
+    vbc.train(vbc.Args(resume=checkpoint, total_timesteps=400))  # goes on under the rule it ran with
+    assert json.loads(json.load(open(os.path.join(run_dir, "args.json")))["env_kwargs"]) == {"auto_acquire": False}
+
+
+@pytest.mark.parametrize("env, old_format, env_kwargs, expected", [
+    ("2s3z", 2, "{}", {"terrain": False}),  # formats 1 and 2 had open maps
+    ("2s3z", 1, "{}", {"auto_acquire": False, "terrain": False}),
+    ("3m", 2, "{}", {}),  # an open map anyway: nothing changes, so its runs keep their names
+    ("2s3z", 2, '{"terrain": true}', {"terrain": True}),  # a run's own choice stays
+    ("signal", 1, "{}", {})])  # not a battle
+def test_migrated_env_options_are_the_defaults_the_file_ran_under(tmp_path, signal_model, env, old_format,
+                                                                  env_kwargs, expected):
+    payload = torch.load(signal_model, weights_only=True)
+    path = str(tmp_path / "model.pt")
+    torch.save({**payload, "env": env, "format": old_format, "args": {**payload["args"], "env": env,
+                                                                      "env_kwargs": env_kwargs}}, path)
+    migrate.migrate_checkpoint(path)
+    assert json.loads(vbc.load_checkpoint(path)["args"]["env_kwargs"]) == expected
+
+
+@pytest.mark.parametrize("as_numpy", [False, True])  # format 3 kept tensors; older ones numpy arrays
+def test_a_checkpoint_that_held_its_buffer_gets_replay_files_with_the_same_buffer(tmp_path, as_numpy):
+    run_dir = short_run(tmp_path, total_timesteps=200, buffer_size=2)
+    checkpoint = os.path.join(run_dir, "checkpoint.pt")
+    buffer = vbc.EpisodeBuffer(capacity=2)
+    for k, length in enumerate([2, 5, 3]):  # the third takes the oldest's slot
+        buffer.add(episode(length, terminated=k == 1, value=k))
+    held = [{k: v if as_numpy or not isinstance(v, np.ndarray) else torch.from_numpy(v) for k, v in ep.items()}
+            for ep in buffer.episodes]
+    payload = torch.load(checkpoint, weights_only=True)
+    torch.save({**payload, "format": 3, "buffer": {"episodes": held, "next_slot": buffer.next_slot}}, checkpoint)
+    for name in os.listdir(os.path.join(run_dir, "replay")):
+        os.remove(os.path.join(run_dir, "replay", name))
+    assert "2 replay episodes into" in migrate.migrate_checkpoint(checkpoint)
+    restored = vbc.EpisodeBuffer(capacity=2)
+    restored.load(os.path.join(run_dir, "replay"), vbc.load_checkpoint(checkpoint)["buffer"])
+    assert_same_buffers(restored, buffer)
+    restored.add(episode(1, terminated=True, value=9))  # the oldest (episode 1, in slot 1) goes first
+    assert restored.episodes[1]["reward"].tolist() == [9.0]
+
+
+def test_an_older_metrics_file_gains_the_newer_columns(tmp_path):
+    path = str(tmp_path / "metrics.csv")
+    old_fields = ["env_steps", "episodes", "win_rate", "return", "beta", "td_loss", "var_loss", "epsilon",
+                  "wall_time", "steps_per_second", "distance"]  # vbc.py before train_*, and an env's own column
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows([old_fields, [0, 0, 0.0, 1.0, 0.5, "nan", "nan", 1.0, 1.0, 0.0, 3.0],
+                                 [200, 9, 0.5, 2.0, 0.4, 0.1, 0.01, 0.9, 2.0, 100.0, 2.5]])
+    with pytest.raises(ValueError, match=r"columns of an older vbc.py; convert its run folder once: "
+                                         r"python scripts/migrate_run_files.py"):
+        vbc.restore_metrics(path, env_steps=200)
+    assert migrate.migrate_metrics(path) == "columns train_win_rate, train_return added (nan)"
+    assert migrate.migrate_metrics(path) is None
+    rows = list(csv.DictReader(open(path)))
+    assert list(rows[0]) == vbc.METRIC_FIELDS + ["distance"]
+    assert [r["distance"] for r in rows] == ["3.0", "2.5"] and rows[1]["win_rate"] == "0.5"
+    assert all(r["train_win_rate"] == r["train_return"] == "nan" for r in rows)
+    vbc.restore_metrics(path, env_steps=200)
