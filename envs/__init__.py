@@ -101,7 +101,7 @@ def make_from_factory(spec: str, num_envs: int = 1, seed: int | None = None, **k
     """A user's env from ``"package.module:function"``.
 
     ``function()`` (called with ``kwargs``) returns either a PettingZoo ParallelEnv, which is
-    then made ``num_envs`` times and batched by ``wrappers.pettingzoo_adapter``, or an object
+    then made ``num_envs`` times and batched by ``envs.pettingzoo_adapter``, or an object
     that already has the batched-env interface (``num_envs``, ``reset``, ``step``, ...), used
     as it is.
     """
@@ -112,7 +112,7 @@ def make_from_factory(spec: str, num_envs: int = 1, seed: int | None = None, **k
         raise ValueError(f"cannot load env factory {spec!r}: {error}") from None
     made = factory(**kwargs)
     if hasattr(made, "possible_agents"):
-        from wrappers.pettingzoo_adapter import PettingZooBatchEnv
+        from envs.pettingzoo_adapter import PettingZooBatchEnv
 
         made.close()
         return PettingZooBatchEnv(lambda: factory(**kwargs), num_envs=num_envs, seed=seed)

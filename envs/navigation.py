@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from wrappers.pettingzoo_adapter import PettingZooBatchEnv
+from envs.pettingzoo_adapter import PettingZooBatchEnv
 
 
 def coverage_distance(agent_pos: np.ndarray, landmark_pos: np.ndarray) -> float:

@@ -25,7 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from wrappers.pettingzoo_adapter import PettingZooBatchEnv
+from envs.pettingzoo_adapter import PettingZooBatchEnv
 
 TEAMS = ("predators", "prey")
 ACTION_DIRECTIONS = np.array([[0.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])

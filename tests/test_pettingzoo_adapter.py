@@ -1,4 +1,4 @@
-"""wrappers/pettingzoo_adapter.py: any discrete-action ParallelEnv as a batched env."""
+"""envs/pettingzoo_adapter.py: any discrete-action ParallelEnv as a batched env."""
 
 import functools
 
@@ -11,7 +11,7 @@ from pettingzoo.classic import rps_v2
 import envs
 import vbc
 from envs.combat import CombatEnv, parallel_env
-from wrappers.pettingzoo_adapter import PettingZooBatchEnv
+from envs.pettingzoo_adapter import PettingZooBatchEnv
 
 
 class TwoTeams(ParallelEnv):
