@@ -1,11 +1,13 @@
 """Environments in the batched-env interface that vbc.py trains on.
 
 ``make(name, num_envs=..., seed=...)`` returns a batched env; ``names()`` lists the names.
-The interface (see ``envs.combat.CombatEnv`` for the full contract)::
+The interface, written once as ``envs.contract.BatchedEnv`` (shapes, autoreset, ``info``)::
 
-    env.num_envs, env.n_agents, env.n_actions, env.obs_dim, env.state_dim, env.episode_limit
+    env.num_envs, env.n_agents, env.n_actions, env.obs_dim, env.state_dim  (env.episode_limit optional)
     obs, state, avail = env.reset(seed=None)        # [E, N, O] f32, [E, S] f32, [E, N, A] bool
     obs, state, avail, reward, done, info = env.step(actions)   # actions int [E, N]
+
+A user's own env is ``make("package.module:factory")``; see ``make_from_factory``.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import inspect
 from typing import Any
 
 from envs.combat import ALIASES, SCENARIOS, CombatEnv, get_scenario
+from envs.contract import BatchedEnv, WithDerivedInfo, missing_members
 from envs.signal import SignalEnv
 
 
@@ -85,7 +88,7 @@ def canonical_name(name: str) -> str:
     return ALIASES.get(name, name)
 
 
-def make(name: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -> CombatEnv | SignalEnv:
+def make(name: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -> BatchedEnv:
     """A batched env of ``num_envs`` copies of ``name``; a ValueError lists the known names."""
     canonical_name(name)
     if ":" in name:
@@ -97,28 +100,44 @@ def make(name: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -
     return cls(num_envs=num_envs, seed=seed, **kwargs)
 
 
-def make_from_factory(spec: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -> Any:
-    """A user's env from ``"package.module:function"``.
+def make_from_factory(spec: str, num_envs: int = 1, seed: int | None = None, **kwargs: Any) -> BatchedEnv:
+    """A user's env from ``"package.module:factory"``.
 
-    ``function()`` (called with ``kwargs``) returns either a PettingZoo ParallelEnv, which is
-    then made ``num_envs`` times and batched by ``envs.pettingzoo_adapter``, or an object
-    that already has the batched-env interface (``num_envs``, ``reset``, ``step``, ...), used
-    as it is.
+    ``factory(**kwargs)`` is also given ``num_envs`` and ``seed`` where its signature names
+    them. It returns either a PettingZoo ParallelEnv, which is then made ``num_envs`` times and
+    batched by ``envs.pettingzoo_adapter`` (which seeds each copy at reset), or a batched env
+    (``envs.contract.BatchedEnv``), which is checked and completed by
+    ``envs.contract.WithDerivedInfo``; it must then hold ``num_envs`` copies.
     """
     module_name, _, attr = spec.partition(":")
     try:
         factory = getattr(importlib.import_module(module_name), attr)
     except (ImportError, AttributeError) as error:
         raise ValueError(f"cannot load env factory {spec!r}: {error}") from None
+    given = {"num_envs": num_envs, "seed": seed}
+    accepted = _named_parameters(factory)
+    kwargs = {**kwargs, **{k: v for k, v in given.items() if k in accepted}}
     made = factory(**kwargs)
     if hasattr(made, "possible_agents"):
         from envs.pettingzoo_adapter import PettingZooBatchEnv
 
         made.close()
         return PettingZooBatchEnv(lambda: factory(**kwargs), num_envs=num_envs, seed=seed)
-    needed = ("num_envs", "n_agents", "n_actions", "obs_dim", "state_dim", "reset", "step")
-    missing = [n for n in needed if not hasattr(made, n)]
+    missing = missing_members(made)
     if missing:
         raise ValueError(f"env factory {spec!r} returned {type(made).__name__}, which is neither a PettingZoo "
                          f"ParallelEnv nor a batched env (it lacks {', '.join(missing)})")
-    return made
+    env = WithDerivedInfo(made, spec)
+    if env.num_envs != num_envs:
+        raise ValueError(f"env factory {spec!r} made {env.num_envs} envs where {num_envs} were asked for: give it a "
+                         "num_envs parameter (evaluation asks for --eval-episodes of them)")
+    return env
+
+
+def _named_parameters(factory: Any) -> set[str]:
+    """The parameters ``factory`` names (not those a ``**kwargs`` would swallow)."""
+    try:
+        parameters = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):  # a builtin without a signature
+        return set()
+    return {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
