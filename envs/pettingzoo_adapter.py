@@ -1,13 +1,15 @@
 """Any PettingZoo ParallelEnv with discrete actions, as a batched env for vbc.py.
 
 ``PettingZooBatchEnv(make_env, num_envs=K, seed=...)`` steps K copies of the env side by side
-and speaks the batched-env interface of DESIGN.md (``obs [K, N, O]``, ``state [K, S]``,
-``avail [K, N, A]``, ``reward [K]``, ``done [K]``, ``info``). How the two worlds meet:
+and speaks the batched-env interface, ``envs.contract.BatchedEnv`` (``obs [K, N, O]``,
+``state [K, S]``, ``avail [K, N, A]``, ``reward [K]``, ``done [K]``, ``info``), with every
+``info`` key the contract names. How the two worlds meet:
 
 - agents: the fixed order of ``possible_agents``; N = their number.
-- observations: Box observations are flattened, Discrete ones one-hot encoded, and a Dict
-  observation's ``"observation"`` entry is used; every agent's vector is zero-padded to the
-  largest size, so that teams with different observations share one array.
+- observations: flattened by ``gymnasium.spaces.flatten`` (Box raveled, Discrete one-hot,
+  Dict and Tuple joined); a Dict with an ``"observation"`` entry (PettingZoo's way to pass an
+  action mask beside it) contributes that entry only. Every agent's vector is zero-padded to
+  the largest size, so that teams with different observations share one array.
 - actions: every agent needs a Discrete space; A is the largest. Action masks come from a
   Dict observation's ``"action_mask"`` or from ``infos[agent]["action_mask"]``; without one all
   of the agent's actions are available. Actions beyond an agent's own space are unavailable.
@@ -37,20 +39,24 @@ TEAM_REWARDS = ("mean", "sum")
 
 
 def _observation_part(space: spaces.Space) -> spaces.Space:
-    """The part of an observation space that is the observation (a Dict's "observation")."""
-    if isinstance(space, spaces.Dict):
-        if "observation" not in space.spaces:
-            raise ValueError(f"Dict observation spaces need an 'observation' entry, got keys {list(space.spaces)}")
+    """The part of an observation space that is the observation (a masked Dict's "observation")."""
+    if isinstance(space, spaces.Dict) and "observation" in space.spaces:
         return space.spaces["observation"]
     return space
 
 
 def _flat_size(space: spaces.Space) -> int:
-    if isinstance(space, spaces.Box):
-        return int(np.prod(space.shape))
-    if isinstance(space, spaces.Discrete):
-        return int(space.n)
-    raise ValueError(f"unsupported observation space {space}: the adapter takes Box or Discrete observations")
+    try:
+        return int(spaces.flatdim(space))
+    except (ValueError, NotImplementedError):  # Sequence, Graph and other spaces of no fixed size
+        raise ValueError(f"unsupported observation space {space}: the adapter takes spaces of a fixed flat size "
+                         "(Box, Discrete, MultiDiscrete, MultiBinary, and Dict or Tuple of them)") from None
+
+
+# Not SuperSuit's padding and dead-agent wrappers (3.11): pad_observations_v0 takes only all-Box or
+# all-Discrete teams, pad_action_space_v0 turns extra actions into action 0 where these are masked,
+# and black_death_v3 (Box only) gives gone agents reward 0, which would lower the mean team reward;
+# padding here is writing each flat vector into a zeroed row.
 
 
 class PettingZooBatchEnv:
@@ -82,8 +88,8 @@ class PettingZooBatchEnv:
         self.n_actions = int(max(action_sizes))
         self.obs_dim = int(max(obs_sizes))
         self._has_state = self._state_works(first)
-        self.state_dim = (int(np.prod(first.state_space.shape)) if self._has_state
-                          else self.n_agents * self.obs_dim)
+        self._state_space = first.state_space if self._has_state else None
+        self.state_dim = spaces.flatdim(self._state_space) if self._has_state else self.n_agents * self.obs_dim
         limit = episode_limit or getattr(first, "max_cycles", None) or getattr(first.unwrapped, "max_cycles", None)
         self.episode_limit = int(limit) if limit else 0  # 0: unknown
         self._rng = np.random.default_rng(seed)
@@ -133,21 +139,17 @@ class PettingZooBatchEnv:
                 continue
             raw = observations[agent]
             mask = None
-            if isinstance(raw, dict):
+            if isinstance(raw, dict) and "observation" in raw:
                 mask = raw.get("action_mask")
                 raw = raw["observation"]
             if mask is None:
                 mask = (infos.get(agent) or {}).get("action_mask")
-            space = self._obs_spaces[i]
-            if isinstance(space, spaces.Discrete):
-                self._obs[e, i, int(raw) - int(space.start)] = 1.0
-            else:
-                flat = np.asarray(raw, dtype=np.float32).ravel()
-                self._obs[e, i, : flat.size] = flat
+            flat = spaces.flatten(self._obs_spaces[i], raw)
+            self._obs[e, i, : flat.size] = flat
             n = self._action_sizes[i]
             self._avail[e, i, :n] = True if mask is None else np.asarray(mask, dtype=bool)[:n]
         if self._has_state:
-            self._state[e] = np.asarray(env.state(), dtype=np.float32).ravel()
+            self._state[e] = spaces.flatten(self._state_space, env.state())
         else:
             self._state[e] = self._obs[e].ravel()
 

@@ -134,3 +134,35 @@ def test_factories_of_both_kinds_and_a_training_run(tmp_path):
                                  eval_interval=32, eval_episodes=2, num_envs=2, batch_size=2,
                                  train_every_episodes=1, run_dir=str(tmp_path)))
     assert "tests.test_pettingzoo_adapter_TwoTeams__fc__" in run_dir  # named after the method
+
+
+class Sensors(ParallelEnv):
+    """One agent whose observation is a Dict without an action mask: a position and a colour."""
+
+    metadata = {"name": "sensors_v0"}
+    possible_agents = ["robot"]
+
+    def __init__(self, observation_space=None):
+        self._space = observation_space or spaces.Dict({"position": spaces.Box(-1, 1, (2,)),
+                                                        "colour": spaces.Discrete(3)})
+
+    def observation_space(self, agent):
+        return self._space
+
+    def action_space(self, agent):
+        return spaces.Discrete(2)
+
+    def reset(self, seed=None, options=None):
+        self.agents = ["robot"]
+        return {"robot": {"position": np.array([0.5, -0.5], dtype=np.float32), "colour": 2}}, {"robot": {}}
+
+    def step(self, actions):
+        raise NotImplementedError
+
+
+def test_a_dict_observation_is_flattened_by_gymnasium():
+    env = PettingZooBatchEnv(Sensors)
+    obs, _, _ = env.reset()
+    assert env.obs_dim == 5 and obs[0, 0].tolist() == [0, 0, 1, 0.5, -0.5]  # keys in order: colour, position
+    with pytest.raises(ValueError, match="unsupported observation space Sequence.*a fixed flat size"):
+        PettingZooBatchEnv(functools.partial(Sensors, spaces.Sequence(spaces.Discrete(2))))
