@@ -4,16 +4,17 @@
 # each model over a (delta1, delta2) grid, 128 test battles per setting, and print
 # eval/tradeoff.py's recommended setting: the lowest beta within one standard error of the best
 # win rate (of the best mean return where no setting wins a battle).
-#   bash results/tune_thresholds.sh ENV [TOTAL_TIMESTEPS]        (default 2M steps)
-# RUN_DIR (default results/runs_auto_acquire, the tuning runs under today's defaults) and OUT_DIR
-# (default results/tuning) say where runs and sweeps go; a sweep is written to
-# OUT_DIR/ENV_METHOD$SUFFIX (e.g. SUFFIX=_terrain) and an existing one is kept unless OVERWRITE=1;
-# VBC_ARGS adds vbc.py flags to new runs, written with '=': VBC_ARGS="--train-every-episodes=2".
+#   bash scripts/tune_thresholds.sh ENV [TOTAL_TIMESTEPS]        (default 2M steps)
+# RUN_DIR (default results/tuning/runs) and OUT_DIR (default results/tuning) say where runs and
+# sweeps go; a sweep is written to OUT_DIR/ENV_METHOD$SUFFIX, and an existing one is kept unless
+# OVERWRITE=1: re-tuning a row, move the sweep it replaces to results/tuning/history/ first
+# (results/tuning/README.md). VBC_ARGS adds vbc.py flags to new runs, written with '=':
+# VBC_ARGS="--train-every-episodes=2".
 set -euo pipefail
 cd "$(dirname "$0")/.."
-env=${1:?usage: bash results/tune_thresholds.sh ENV [TOTAL_TIMESTEPS]}
+env=${1:?usage: bash scripts/tune_thresholds.sh ENV [TOTAL_TIMESTEPS]}
 steps=${2:-2000000}
-run_dir=${RUN_DIR:-results/runs_auto_acquire}
+run_dir=${RUN_DIR:-results/tuning/runs}
 out_dir=${OUT_DIR:-results/tuning}
 suffix=${SUFFIX:-}
 mkdir -p "$out_dir"
