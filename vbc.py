@@ -7,7 +7,7 @@
     python vbc.py --env 3s_vs_4z --comm schednet           # SchedNet: top-k broadcasting
 
 Read top to bottom:
-1. ``Args`` and the per-scenario table of lambda, delta1, delta2.
+1. ``Args``: every setting of a run.
 2. The agent network: a local action generator (FC, GRU, FC -> local Q_i), a message
    encoder f_enc (FC 196, leaky ReLU, FC -> one message of n_actions values, one encoder for
    every pair) and the combiner (local Q_i + the sum of the messages i received).
@@ -15,13 +15,16 @@ Read top to bottom:
    makes from the global state).
 4. Who talks to whom: full communication, none, SchedNet's top-k, and VBC's Algorithm 1
    (an agent unsure of its local decision asks; agents whose message varies enough reply).
-5. The episode replay buffer, which stores only the steps that happened and hands out batches
+5. The methods: ``COMMS`` says how each --comm talks in training and at execution, ``METHODS``
+   names the paper's six; then the per-scenario defaults (lambda, each mixer's delta1 and delta2).
+6. The episode replay buffer, which stores only the steps that happened and hands out batches
    packed time-major (as PyTorch's PackedSequence), and the GRU run over such a batch with a
    hand-written backward (nn.GRU's own is slow on the CPU).
-6. The loss: double-Q TD error of Q_tot plus lambda times the variance of every message (the
+7. The loss: double-Q TD error of Q_tot plus lambda times the variance of every message (the
    paper's target is a plain max over the target network; double Q is the authors' code).
-7. Acting (training: full communication, epsilon-greedy), greedy evaluation through the
-   communication counter (which measures beta), logging, checkpoints, the training loop.
+8. Acting (training: full communication, epsilon-greedy), greedy evaluation through the
+   communication counter (which measures beta), run files, and the training loop: collect a
+   step, store the episodes that ended, learn, evaluate and save.
 """
 
 from __future__ import annotations
@@ -133,131 +136,6 @@ class Args:
     """W&B project name"""
     run_dir: str = "runs"
     """where run folders are made"""
-
-
-# Per-scenario defaults: (lambda, VBC+VDN delta1, delta2, VBC+QMIX delta1, delta2).
-# Thresholds depend on the scale of the Q values and of the messages, so they are tuned per
-# simulator and per stage of training: `bash results/tune_thresholds.sh ENV STEPS` trains VBC+VDN
-# and VBC+QMIX (seed 1) for STEPS, plays each model over 42 (delta1, delta2) settings, 128 test
-# battles each, and keeps the quietest setting within one standard error of the best win rate
-# (of the best mean return where nothing wins yet; eval/tradeoff.py, sweeps in results/tuning/).
-# Each row says the budget it was tuned at and what its pairs, full communication and none win
-# there. lambda is the authors' value on every SMAC map (not tuned). "authors'" thresholds are the
-# values the authors published for StarCraft II, not re-tuned here. A pair was tuned under
-# SMAClite's idle rule (idle agents stand; the simulator's default before StarCraft II's) unless
-# its comment says StarCraft II's, and on open maps unless it says terrain (it matters on 2s3z,
-# MMM, 3s5z and 6z_vs_24zerg, where battles are on it by default; the 2s3z and MMM pairs were
-# tuned before that, and win the same on the terrain). --lambda-var/--delta1/--delta2 override
-# any of them.
-DEFAULTS: dict[str, tuple[float, float, float, float, float]] = {
-    # VBC+VDN: tuned by hand under SMAClite's rule on a 4M-step model (vbc.py's default budget;
-    # 97.7% at beta 0.050, full communication 95.3% at 0.97, none 89.8%) and checked under
-    # StarCraft II's idle rule on a 3.64M-step model: 99.2% at 0.039 (full 93.8% at 1.00, none
-    # 98.4%; results/tuning/3s_vs_4z_vbc_vdn_sc2_rule.csv). VBC+QMIX tuned under StarCraft II's
-    # rule on a 2M-step model (results/tuning/3s_vs_4z_vbc_qmix_sc2_rule.csv): 93.0% at 0.38
-    # (full 93.8% at 0.94, none 74.2%), where the pair tuned under SMAClite's rule at 4M, 0.07 /
-    # 1e-4, gives 79.7% at 0.13: the best thresholds move with training.
-    "3s_vs_4z": (2.0, 0.06, 3e-4, 0.03, 1e-5),
-    # Both pairs tuned under StarCraft II's idle rule on models trained with --train-every-episodes 2
-    # (results/runs_auto_acquire/6h_vs_8z__*, results/tuning/6h_vs_8z_*_sc2_rule.csv). VBC+QMIX at
-    # 960k: 100% at beta 0.40 (full communication 93.8% at 0.81, none 57.0%; 0.06 / 3e-4 gives 97.7%
-    # at 0.12), where the authors' 0.11 / 0.03 lets nobody reply. VBC+VDN at 1.3M: 88.3% at 0.39,
-    # where full communication wins 20.3% (beta 0.99) and none 0%; the authors' 0.23 / 0.1 lets
-    # nobody reply, so its test battles during training won nothing while its training episodes
-    # (all messages, epsilon 0.05) won 62-87% from 640k steps on. Under SMAClite's rule its 1M-step
-    # model won at most 1 battle in 128 at any setting (results/tuning/6h_vs_8z_vbc_vdn.csv).
-    "6h_vs_8z": (1.7, 0.06, 1e-4, 0.1, 1e-4),
-    # Tuned under StarCraft II's idle rule on the corridor's terrain, on models trained there with
-    # --train-every-episodes 2 (results/runs_auto_acquire/6z_vs_24zerg__*__1797142045,
-    # results/tuning/6z_vs_24zerg_*_terrain.csv): VBC+VDN at 600k wins 99.2% at beta 0.10 (full
-    # communication 96.9% at 0.92, none 96.9%); VBC+QMIX at 400k 98.4% at 0.13 (full 93.0% at
-    # 0.82, none 96.1%). In the corridor the zealots learn fast (VBC+VDN 90% by 260k steps, four
-    # times sooner than in the open); every setting wins 94.5-99.2%, so the pairs matter little.
-    # On the open map the same VBC+VDN pair was tuned at 1.52M (98.4% at 0.11) and the authors'
-    # delta2 (0.023, 0.019) let nobody reply.
-    "6z_vs_24zerg": (5.0, 0.01, 1e-5, 0.03, 1e-5),
-    # 2M steps, both pairs tuned under StarCraft II's idle rule (results/tuning/2s3z_*_sc2_rule.csv).
-    # VBC+VDN: 71.1% at beta 0.23 (full communication 64.8% at 0.59, none 50.8%; under SMAClite's
-    # rule its model liked 0.01 / 3e-5, 71.9% at 0.043, which gives 54.7% here). VBC+QMIX wins
-    # 91.4% with no messages at all (full 89.1% at 0.87; the SMAClite-rule pair 0.01 / 1e-5 gives
-    # 84.4% at 0.24), so its pair lets nobody reply.
-    "2s3z": (4.0, 0.06, 3e-5, 0.01, 1e-3),
-    # Tuned under StarCraft II's idle rule on the terrain, on models trained with
-    # --train-every-episodes 2 (results/runs_auto_acquire/3s5z__*, stopped for time;
-    # results/tuning/3s5z_*_terrain.csv). VBC+VDN at 1.2M wins 81.2% at beta 0.31 (full
-    # communication 82.0% at 0.60, none 66.4%); VBC+QMIX at 1.04M 80.5% at 0.021 (full 78.9% at
-    # 0.45, none 72.7%). Under SMAClite's rule on the open map (results/runs_train_every_2/, 1.84M /
-    # 1.6M) the pairs were 0.03 / 1e-5 (64.1% at 0.15) and a silent 0.01 / 3e-3 (100%).
-    "3s5z": (5.0, 0.06, 1e-5, 0.01, 3e-5),
-    # 2M steps (the paper's MMM budget), both pairs tuned under StarCraft II's idle rule
-    # (results/tuning/MMM_*_sc2_rule.csv). VBC+VDN wins 99.2% at beta 0.034 (full communication
-    # 93.8% at 0.66, none 95.3%; the SMAClite-rule pair 0.06 / 1e-4 98.4% at 0.053). VBC+QMIX wins
-    # 88.3% with no messages and 0% with all of them (the SMAClite-rule pair: 36.7% at 0.081),
-    # so its pair lets nobody reply. Under SMAClite's rule VBC+VDN needed the filtered messages
-    # (85.9% at 0.15, full 16.4%, none 28.1%).
-    "MMM": (5.0, 0.03, 1e-4, 0.01, 1e-2),
-    # 250k steps (the grid's budget, epsilon annealed over 50k), tuned under StarCraft II's idle rule
-    # (results/tuning/3m_*_sc2_rule.csv). VBC+VDN wins 76.6% at beta 0.16 (full communication
-    # 79.7% at 0.84, none 61.7%); VBC+QMIX 95.3% at 0.49 (full 89.1% at 0.73, none 62.5%), where
-    # the fallback pair below gives 60.9% at 0.060 and 68.8% at 0.013. lambda is the fallback's.
-    "3m": (2.0, 0.1, 1e-3, 0.3, 3e-4),
-    # Tuned here: Q values lie in [0, 1]; the scout's message varies by ~0.02, the guessers' by ~0.0005.
-    "signal": (0.5, 0.5, 0.01, 0.5, 0.01),
-}
-FALLBACK_DEFAULTS = (2.0, 0.06, 0.002, 0.07, 0.004)  # any other env
-
-
-def method_name(comm: str, mixer: str) -> str:
-    """The paper's name for a --comm/--mixer pair: vbc_vdn, vbc_qmix, fc, vdn, qmix, schednet."""
-    if comm == "vbc":
-        return f"vbc_{mixer}"
-    if comm == "none":
-        return mixer
-    base = {"full": "fc", "schednet": "schednet"}[comm]
-    return base if mixer == "vdn" else f"{base}_{mixer}"  # the paper's FC and SchedNet use VDN
-
-
-def default_schednet_k(n_agents: int) -> int:
-    """SchedNet's broadcasters per step when --schednet-k is not given: about half the agents."""
-    return max(1, n_agents // 2)
-
-
-DEFAULT_TOTAL_TIMESTEPS = 4_000_000
-RESUME_MAY_CHANGE = ("resume", "total_timesteps", "cuda", "env")  # the rest of a resumed run is its args.json
-
-
-def resolve_args(args: Args, n_agents: int) -> Args:
-    """Fill the scenario defaults and refuse inconsistent settings with a clear message."""
-    row = DEFAULTS.get(envs.canonical_name(args.env), FALLBACK_DEFAULTS)
-    delta1, delta2 = (row[1], row[2]) if args.mixer == "vdn" else (row[3], row[4])
-    if args.comm != "vbc" and (args.delta1 is not None or args.delta2 is not None):
-        raise ValueError(f"--delta1/--delta2 are VBC's thresholds; they need --comm vbc, not --comm {args.comm}")
-    if args.comm != "schednet" and args.schednet_k is not None:
-        raise ValueError("--schednet-k needs --comm schednet")
-    lambda_var = args.lambda_var
-    if lambda_var is None:
-        lambda_var = row[0] if args.comm == "vbc" else 0.0
-    if not math.isfinite(lambda_var) or lambda_var < 0:
-        raise ValueError(f"--lambda-var must be a finite number >= 0, got {lambda_var}")
-    k = args.schednet_k if args.schednet_k is not None else default_schednet_k(n_agents)
-    if args.total_timesteps is None:
-        args = dataclasses.replace(args, total_timesteps=DEFAULT_TOTAL_TIMESTEPS)
-    if args.comm == "schednet" and not 1 <= k <= n_agents:
-        raise ValueError(f"--schednet-k must be between 1 and the number of agents ({n_agents}), got {k}")
-    for name in ("total_timesteps", "num_envs", "buffer_size", "batch_size", "train_every_episodes",
-                 "target_update_episodes", "eval_interval", "eval_episodes"):
-        if getattr(args, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    if not 0.0 <= args.epsilon_finish <= args.epsilon_start <= 1.0:
-        raise ValueError("epsilon must satisfy 0 <= --epsilon-finish <= --epsilon-start <= 1")
-    if args.comm == "vbc":
-        delta1 = args.delta1 if args.delta1 is not None else delta1
-        delta2 = args.delta2 if args.delta2 is not None else delta2
-    else:
-        delta1 = delta2 = None
-    return dataclasses.replace(args, lambda_var=lambda_var, delta1=delta1, delta2=delta2,
-                               schednet_k=k if args.comm == "schednet" else None,
-                               exp_name=args.exp_name or method_name(args.comm, args.mixer))
 
 
 # ----------------------------------------------------------------------------- agent network
@@ -379,6 +257,160 @@ def vbc_pairs(local_q: torch.Tensor, messages: torch.Tensor, avail: torch.Tensor
     repliers = alive & (message_variance(messages) >= delta2)
     replies = full_pairs(alive) & requests.unsqueeze(-1) & repliers.unsqueeze(-2)
     return replies, requests
+
+
+def schednet_gate(importance: torch.Tensor) -> torch.Tensor:
+    """How SchedNet's weights learn: every message is scaled by a straight-through gate that is
+    1 in the forward pass and carries the gradient of sigmoid(weight) backwards, so the TD loss
+    raises the weight of agents whose messages help and lowers the others'."""
+    soft = torch.sigmoid(importance)
+    return (soft - soft.detach() + 1.0).unsqueeze(-1)
+
+
+# ----------------------------------------------------------------------------- the methods
+
+@dataclass(frozen=True)
+class Comm:
+    """How a --comm choice talks: ``training(args, alive, importance)`` gives who hears whom
+    while training, [..., N, N]; ``execution(args, local_q, messages, importance, avail, alive)``
+    gives (replies, requests or None) at execution, or None: as in training. ``sends``: messages
+    are made at all; ``importance``: SchedNet's weight head is used, and ``gate`` scales each
+    message by it; ``thresholds``: --delta1/--delta2 (and lambda's scenario default) apply."""
+
+    training: Callable[..., torch.Tensor]
+    execution: Callable[..., tuple[torch.Tensor, torch.Tensor | None]] | None = None
+    sends: bool = True
+    importance: bool = False
+    gate: Callable[[torch.Tensor], torch.Tensor] | None = None
+    thresholds: bool = False
+
+
+def nobody(args: Args, alive: torch.Tensor, importance: torch.Tensor | None) -> torch.Tensor:
+    return torch.zeros((*alive.shape, alive.shape[-1]), dtype=torch.bool, device=alive.device)
+
+
+def everyone(args: Args, alive: torch.Tensor, importance: torch.Tensor | None) -> torch.Tensor:
+    return full_pairs(alive)
+
+
+def top_k(args: Args, alive: torch.Tensor, importance: torch.Tensor) -> torch.Tensor:
+    return schednet_pairs(importance, alive, args.schednet_k)
+
+
+def algorithm_1(args: Args, local_q: torch.Tensor, messages: torch.Tensor, importance: torch.Tensor | None,
+                avail: np.ndarray, alive: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    return vbc_pairs(local_q, messages, torch.as_tensor(avail, device=local_q.device), alive, args.delta1, args.delta2)
+
+
+# VBC trains with every message (the paper's Eq. 3) and filters them only at execution.
+COMMS: dict[str, Comm] = {
+    "vbc": Comm(training=everyone, execution=algorithm_1, thresholds=True),
+    "full": Comm(training=everyone),
+    "none": Comm(training=nobody, sends=False),
+    "schednet": Comm(training=top_k, importance=True, gate=schednet_gate),
+}
+
+
+@dataclass(frozen=True)
+class Method:
+    """A method of the paper: its name (run folders, figures, --methods of eval/), label and flags."""
+
+    name: str
+    label: str
+    comm: str
+    mixer: str
+
+    @property
+    def flags(self) -> list[str]:
+        return ["--comm", self.comm, "--mixer", self.mixer]
+
+
+METHODS = [Method("vbc_vdn", "VBC+VDN", "vbc", "vdn"), Method("vbc_qmix", "VBC+QMIX", "vbc", "qmix"),
+           Method("fc", "FC", "full", "vdn"), Method("vdn", "VDN", "none", "vdn"),
+           Method("qmix", "QMIX", "none", "qmix"), Method("schednet", "SchedNet", "schednet", "vdn")]
+
+
+def method_name(comm: str, mixer: str) -> str:
+    """The paper's name for a --comm/--mixer pair; another pair is its VDN method's name + the mixer
+    (e.g. fc_qmix)."""
+    names = {(m.comm, m.mixer): m.name for m in METHODS}
+    return names.get((comm, mixer)) or f"{names[comm, 'vdn']}_{mixer}"
+
+
+# ----------------------------------------------------------------------------- settings: per-scenario defaults
+
+@dataclass(frozen=True)
+class ScenarioDefaults:
+    """A scenario's defaults: lambda, the weight of the message-variance penalty; VBC's (delta1,
+    delta2) for each mixer (ask when the gap of the top two local Q values is below delta1, reply
+    when the message's variance is at least delta2); SchedNet's broadcasters per step k (None: N // 2)."""
+
+    lambda_var: float
+    vdn: tuple[float, float]
+    qmix: tuple[float, float]
+    schednet_k: int | None = None
+
+
+# lambda is the authors' value for every SMAC map. Thresholds depend on the scale of the Q values
+# and messages, so each pair was chosen per scenario on a seed-1 model by scripts/tune_thresholds.sh;
+# the rule, the sweeps (results/tuning/<scenario>_vbc_<mixer>.csv) and the evidence are in
+# results/tuning/README.md. --lambda-var, --delta1, --delta2 and --schednet-k override any of them.
+DEFAULTS: dict[str, ScenarioDefaults] = {
+    "3s_vs_4z": ScenarioDefaults(lambda_var=2.0, vdn=(0.06, 3e-4), qmix=(0.03, 1e-5)),
+    "6h_vs_8z": ScenarioDefaults(lambda_var=1.7, vdn=(0.06, 1e-4), qmix=(0.1, 1e-4)),
+    "6z_vs_24zerg": ScenarioDefaults(lambda_var=5.0, vdn=(0.01, 1e-5), qmix=(0.03, 1e-5)),
+    "2s3z": ScenarioDefaults(lambda_var=4.0, vdn=(0.06, 3e-5), qmix=(0.01, 1e-3)),  # VBC+QMIX: nobody replies
+    "3s5z": ScenarioDefaults(lambda_var=5.0, vdn=(0.06, 1e-5), qmix=(0.01, 3e-5)),
+    "MMM": ScenarioDefaults(lambda_var=5.0, vdn=(0.03, 1e-4), qmix=(0.01, 1e-2)),  # VBC+QMIX: nobody replies
+    "3m": ScenarioDefaults(lambda_var=2.0, vdn=(0.1, 1e-3), qmix=(0.3, 3e-4)),  # lambda: the fallback's
+    # Chosen by hand: Q values lie in [0, 1]; the scout's message varies by ~0.02, the guessers' by ~0.0005.
+    "signal": ScenarioDefaults(lambda_var=0.5, vdn=(0.5, 0.01), qmix=(0.5, 0.01)),
+}
+FALLBACK_DEFAULTS = ScenarioDefaults(lambda_var=2.0, vdn=(0.06, 0.002), qmix=(0.07, 0.004))  # any other env
+
+
+def default_schednet_k(n_agents: int) -> int:
+    """SchedNet's broadcasters per step when --schednet-k is not given: about half the agents."""
+    return max(1, n_agents // 2)
+
+
+DEFAULT_TOTAL_TIMESTEPS = 4_000_000
+RESUME_MAY_CHANGE = ("resume", "total_timesteps", "cuda", "env")  # the rest of a resumed run is its args.json
+
+
+def resolve_args(args: Args, n_agents: int) -> Args:
+    """Fill the scenario defaults and refuse inconsistent settings with a clear message."""
+    defaults, comm = DEFAULTS.get(envs.canonical_name(args.env), FALLBACK_DEFAULTS), COMMS[args.comm]
+    if not comm.thresholds and (args.delta1 is not None or args.delta2 is not None):
+        raise ValueError(f"--delta1/--delta2 are VBC's thresholds; they need --comm vbc, not --comm {args.comm}")
+    if not comm.importance and args.schednet_k is not None:
+        raise ValueError("--schednet-k needs --comm schednet")
+    for name in ("delta1", "delta2"):
+        if getattr(args, name) is not None and math.isnan(getattr(args, name)):
+            raise ValueError(f"--{name} must be a number (inf and -inf are allowed: always, never), got nan")
+    lambda_var = args.lambda_var
+    if lambda_var is None:
+        lambda_var = defaults.lambda_var if comm.thresholds else 0.0
+    if not math.isfinite(lambda_var) or lambda_var < 0:
+        raise ValueError(f"--lambda-var must be a finite number >= 0, got {lambda_var}")
+    k = args.schednet_k or defaults.schednet_k or default_schednet_k(n_agents)
+    if comm.importance and not 1 <= k <= n_agents:
+        raise ValueError(f"--schednet-k must be between 1 and the number of agents ({n_agents}), got {k}")
+    if args.total_timesteps is None:
+        args = dataclasses.replace(args, total_timesteps=DEFAULT_TOTAL_TIMESTEPS)
+    for name in ("total_timesteps", "num_envs", "buffer_size", "batch_size", "train_every_episodes",
+                 "target_update_episodes", "eval_interval", "eval_episodes"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if not 0.0 <= args.epsilon_finish <= args.epsilon_start <= 1.0:
+        raise ValueError("epsilon must satisfy 0 <= --epsilon-finish <= --epsilon-start <= 1")
+    delta1, delta2 = getattr(defaults, args.mixer) if comm.thresholds else (None, None)
+    if comm.thresholds:
+        delta1 = args.delta1 if args.delta1 is not None else delta1
+        delta2 = args.delta2 if args.delta2 is not None else delta2
+    return dataclasses.replace(args, lambda_var=lambda_var, delta1=delta1, delta2=delta2,
+                               schednet_k=k if comm.importance else None,
+                               exp_name=args.exp_name or method_name(args.comm, args.mixer))
 
 
 # ----------------------------------------------------------------------------- replay buffer
@@ -641,36 +673,26 @@ def input_dim(obs_dim: int, n_agents: int, n_actions: int, args: Args) -> int:
     return obs_dim + (n_actions if args.agent_last_action else 0) + (n_agents if args.agent_id else 0)
 
 
-def training_pairs(args: Args, alive: torch.Tensor, importance: torch.Tensor) -> torch.Tensor:
+def training_pairs(args: Args, alive: torch.Tensor, importance: torch.Tensor | None) -> torch.Tensor:
     """Who hears whom while training: everyone (VBC, FC), nobody, or SchedNet's top-k."""
-    if args.comm == "none":
-        return torch.zeros((*alive.shape, alive.shape[-1]), dtype=torch.bool, device=alive.device)
-    if args.comm == "schednet":
-        return schednet_pairs(importance, alive, args.schednet_k)
-    return full_pairs(alive)
-
-
-def schednet_gate(importance: torch.Tensor) -> torch.Tensor:
-    """How SchedNet's weights learn: every message is scaled by a straight-through gate that is
-    1 in the forward pass and carries the gradient of sigmoid(weight) backwards, so the TD loss
-    raises the weight of agents whose messages help and lowers the others'."""
-    soft = torch.sigmoid(importance)
-    return (soft - soft.detach() + 1.0).unsqueeze(-1)
+    return COMMS[args.comm].training(args, alive, importance)
 
 
 def combined_q(args: Args, local_q: torch.Tensor, messages: torch.Tensor | None, importance: torch.Tensor | None,
                pairs: torch.Tensor) -> torch.Tensor:
     """Each agent's Q_i: its local Q plus the messages it hears (SchedNet's gated by their weights)."""
-    if args.comm == "none":
+    comm = COMMS[args.comm]
+    if not comm.sends:
         return local_q
-    if args.comm == "schednet":
-        messages = messages * schednet_gate(importance)
+    if comm.gate is not None:
+        messages = messages * comm.gate(importance)
     return combine(local_q, messages, pairs)
 
 
 def needs_heads(args: Args) -> tuple[bool, bool]:
     """Which of the agent network's heads a method uses: (messages, importance)."""
-    return args.comm != "none" or args.lambda_var > 0, args.comm == "schednet"
+    comm = COMMS[args.comm]
+    return comm.sends or args.lambda_var > 0, comm.importance
 
 
 def compute_loss(args: Args, agent: AgentNetwork, mixer: nn.Module, target_agent: AgentNetwork,
@@ -850,9 +872,9 @@ def epsilon_greedy(q: torch.Tensor, avail: np.ndarray, epsilon: float, rng: np.r
 
 def execution_pairs(args: Args, local_q, messages, importance, avail: np.ndarray, alive: torch.Tensor):
     """Who talks at evaluation: Algorithm 1 for VBC, else as in training. (replies, requests)."""
-    if args.comm == "vbc":
-        avail_t = torch.as_tensor(avail, device=local_q.device)
-        return vbc_pairs(local_q, messages, avail_t, alive, args.delta1, args.delta2)
+    execution = COMMS[args.comm].execution
+    if execution is not None:
+        return execution(args, local_q, messages, importance, avail, alive)
     return training_pairs(args, alive, importance), None
 
 
@@ -873,7 +895,7 @@ def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int,
     extra: dict[str, np.ndarray] = {}  # an env's own per-episode metrics (e.g. navigation's distance)
     while active.any():
         local_q, messages, importance, h, alive = learner.act_step(obs, avail, last, h)
-        if args.comm == "none":
+        if not COMMS[args.comm].sends:
             q = local_q
         else:
             replies, requests = execution_pairs(args, local_q, messages, importance, avail, alive)
@@ -1047,7 +1069,7 @@ class GreedyPolicy:
         if dims != expected:
             raise ValueError(f"checkpoint {path!r} was trained with {dims[0]} agents and {dims[2]} actions on other "
                              f"observations; this team has {n_agents} agents, {n_actions} actions, obs size {obs_dim}")
-        if self.args.comm == "schednet" and self.args.schednet_k is None:
+        if COMMS[self.args.comm].importance and self.args.schednet_k is None:
             self.args = dataclasses.replace(self.args, schednet_k=default_schednet_k(n_agents))
         self.n_agents = n_agents
         self.h = torch.zeros(num_envs * n_agents, self.args.hidden_dim)
@@ -1060,7 +1082,7 @@ class GreedyPolicy:
     @torch.no_grad()
     def act(self, obs: np.ndarray, avail: np.ndarray) -> np.ndarray:
         local_q, messages, importance, self.h, alive = self.learner.act_step(obs, avail, self.last, self.h)
-        if self.args.comm == "none":
+        if not COMMS[self.args.comm].sends:
             q = local_q
             self.last_replies = np.zeros((*avail.shape[:2], avail.shape[1]), dtype=bool)
         else:
@@ -1116,57 +1138,82 @@ def seed_everything(seed: int) -> np.random.Generator:
 
 # ----------------------------------------------------------------------------- training
 
-def train(args: Args) -> str:
-    """Train; returns the run folder."""
-    resumed = load_checkpoint(args.resume) if args.resume else None
-    if resumed is not None:
-        if "optimizer" not in resumed:
-            raise ValueError(f"{args.resume!r} holds only a trained model; resume from the run's checkpoint.pt")
-        saved = Args(**resumed["args"])
-        if envs.canonical_name(args.env) != resumed["env"] and args.env != Args.env:
-            raise ValueError(f"checkpoint {args.resume!r} is from env {resumed['env']!r}, not {args.env!r}")
-        given = [f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(Args)
-                 if f.name not in RESUME_MAY_CHANGE and getattr(args, f.name) != f.default]
-        if given:
-            raise ValueError(f"--resume goes on with the run's own settings (its args.json); only --total-timesteps "
-                             f"and --cuda may be given with it, not {', '.join(given)}")
-        total = saved.total_timesteps if args.total_timesteps is None else args.total_timesteps
-        args = dataclasses.replace(saved, resume=args.resume, cuda=args.cuda or saved.cuda, total_timesteps=total)
+def resumed_settings(args: Args) -> tuple[Args, dict | None]:
+    """With --resume, the run's own settings (only --total-timesteps and --cuda may change) and its
+    checkpoint; otherwise ``args`` and None."""
+    if not args.resume:
+        return args, None
+    resumed = load_checkpoint(args.resume)
+    if "optimizer" not in resumed:
+        raise ValueError(f"{args.resume!r} holds only a trained model; resume from the run's checkpoint.pt")
+    saved = Args(**resumed["args"])
+    if envs.canonical_name(args.env) != resumed["env"] and args.env != Args.env:
+        raise ValueError(f"checkpoint {args.resume!r} is from env {resumed['env']!r}, not {args.env!r}")
+    given = [f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(Args)
+             if f.name not in RESUME_MAY_CHANGE and getattr(args, f.name) != f.default]
+    if given:
+        raise ValueError(f"--resume goes on with the run's own settings (its args.json); only --total-timesteps "
+                         f"and --cuda may be given with it, not {', '.join(given)}")
+    total = saved.total_timesteps if args.total_timesteps is None else args.total_timesteps
+    return dataclasses.replace(saved, resume=args.resume, cuda=args.cuda or saved.cuda, total_timesteps=total), resumed
+
+
+@dataclass
+class TrainingRun:
+    """What a training run holds while it goes on: its envs, learner, buffer, counters and outputs."""
+
+    args: Args
+    env: object  # the training envs (envs.make)
+    eval_env: CommCounter
+    learner: Learner
+    buffer: EpisodeBuffer
+    rng: np.random.Generator
+    progress: dict  # counters kept in checkpoints: env_steps, episodes, grad_steps, ...
+    run_dir: str
+    acting: ActingState | None = None
+    writer: object = None  # TensorBoard's SummaryWriter
+    bar: object = None  # tqdm's progress bar
+    since_eval: dict = dataclasses.field(default_factory=lambda: {"episodes": 0, "won": 0, "return": 0.0})
+    clock: dict = dataclasses.field(default_factory=dict)  # session start, wall time and steps before it
+
+    def path(self, name: str) -> str:
+        return os.path.join(self.run_dir, name)
+
+    @property
+    def dims(self) -> dict[str, int]:
+        env = self.env
+        return {"n_agents": env.n_agents, "obs_dim": env.obs_dim, "state_dim": env.state_dim,
+                "n_actions": env.n_actions}
+
+
+def start_run(args: Args, resumed: dict | None) -> TrainingRun:
+    """Envs, networks and buffer, from scratch or from the checkpoint ``resumed``; the run folder
+    (args.json, metrics.csv cut back to the checkpoint), TensorBoard and the training envs' first step."""
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
     rng = seed_everything(args.seed)
     env_kwargs = parse_env_kwargs(args.env_kwargs)
     env = make_env(args.env, args.num_envs, args.seed, env_kwargs)
     args = resolve_args(args, env.n_agents)
     eval_env = CommCounter(make_env(args.env, args.eval_episodes, args.seed + 10_000, env_kwargs), seed=args.seed)
-    dims = {"n_agents": env.n_agents, "obs_dim": env.obs_dim, "state_dim": env.state_dim, "n_actions": env.n_actions}
     learner = Learner(args, env.n_agents, env.obs_dim, env.state_dim, env.n_actions, device)
-    buffer = EpisodeBuffer(args.buffer_size)
     progress = {"env_steps": 0, "episodes": 0, "grad_steps": 0, "episodes_since_train": 0, "last_target_update": 0,
                 "last_eval": -1, "wall_time": 0.0, "td_loss": float("nan"), "var_loss": float("nan")}
-
+    run = TrainingRun(args, env, eval_env, learner, EpisodeBuffer(args.buffer_size), rng, progress,
+                      run_dir=os.path.dirname(os.path.abspath(args.resume)) if resumed else make_run_dir(args))
     if resumed is not None:
-        if resumed["dims"] != dims:
-            raise ValueError(f"checkpoint {args.resume!r} has sizes {resumed['dims']}, this env has {dims}")
-        learner.agent.load_state_dict(resumed["agent"])
-        learner.mixer.load_state_dict(resumed["mixer"])
-        learner.target_agent.load_state_dict(resumed["target_agent"])
-        learner.target_mixer.load_state_dict(resumed["target_mixer"])
-        learner.optimizer.load_state_dict(resumed["optimizer"])
-        buffer.load(os.path.join(os.path.dirname(os.path.abspath(args.resume)), "replay"), resumed["buffer"])
-        progress = resumed["progress"]
+        if resumed["dims"] != run.dims:
+            raise ValueError(f"checkpoint {args.resume!r} has sizes {resumed['dims']}, this env has {run.dims}")
+        for name in ("agent", "mixer", "target_agent", "target_mixer", "optimizer"):
+            getattr(learner, name).load_state_dict(resumed[name])
+        run.buffer.load(run.path("replay"), resumed["buffer"])
+        run.progress = resumed["progress"]
         rng.bit_generator.state = resumed["rng"]["numpy"]
         torch.set_rng_state(resumed["rng"]["torch"])
         random.setstate(resumed["rng"]["python"])
-        run_dir = os.path.dirname(os.path.abspath(args.resume))
-    else:
-        run_dir = make_run_dir(args)
-    with open(os.path.join(run_dir, "args.json"), "w") as f:  # rewritten on resume: the new total
+    with open(run.path("args.json"), "w") as f:  # rewritten on resume: the new total
         json.dump(dataclasses.asdict(args), f, indent=2)
-    checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
-    model_path = os.path.join(run_dir, "model.pt")
-    metrics_path = os.path.join(run_dir, "metrics.csv")
     if resumed is not None:
-        restore_metrics(metrics_path, progress["env_steps"])
+        restore_metrics(run.path("metrics.csv"), run.progress["env_steps"])
 
     from torch.utils.tensorboard import SummaryWriter  # imported here: slow to import, only for runs
 
@@ -1175,84 +1222,104 @@ def train(args: Args) -> str:
             import wandb
         except ImportError:
             raise ValueError("--track needs Weights & Biases: pip install wandb") from None
-        wandb.init(project=args.wandb_project, config=dataclasses.asdict(args), name=os.path.basename(run_dir),
-                   id=os.path.basename(run_dir).replace("__", "-"), sync_tensorboard=True, resume="allow")
+        wandb.init(project=args.wandb_project, config=dataclasses.asdict(args), name=os.path.basename(run.run_dir),
+                   id=os.path.basename(run.run_dir).replace("__", "-"), sync_tensorboard=True, resume="allow")
     # On resume, TensorBoard hides what the killed run logged after its checkpoint, as metrics.csv drops it.
-    writer = SummaryWriter(run_dir, purge_step=progress["env_steps"] + 1 if resumed is not None else None)
-
+    run.writer = SummaryWriter(run.run_dir, purge_step=run.progress["env_steps"] + 1 if resumed is not None else None)
     # Acting state of the E training envs; a resumed run starts fresh episodes.
-    acting = ActingState(*env.reset(seed=args.seed + progress["episodes"]),
-                         h=torch.zeros(env.num_envs * env.n_agents, args.hidden_dim, device=device),
-                         last_actions=np.zeros((env.num_envs, env.n_agents), dtype=np.int64),
-                         recorder=EpisodeRecorder(env.num_envs, getattr(env, "episode_limit", None)))
-    finished_training = {"episodes": 0, "won": 0, "return": 0.0}  # since the last evaluation
-    session_start, wall_before, start_steps = time.perf_counter(), progress["wall_time"], progress["env_steps"]
-    print(f"run folder: {run_dir}", flush=True)
-    bar = tqdm(total=args.total_timesteps, initial=progress["env_steps"], unit="step", dynamic_ncols=True,
-               desc=f"{args.comm}+{args.mixer} {envs.canonical_name(args.env)}")
+    run.acting = ActingState(*env.reset(seed=args.seed + run.progress["episodes"]),
+                             h=torch.zeros(env.num_envs * env.n_agents, args.hidden_dim, device=device),
+                             last_actions=np.zeros((env.num_envs, env.n_agents), dtype=np.int64),
+                             recorder=EpisodeRecorder(env.num_envs, getattr(env, "episode_limit", None)))
+    run.clock = {"session_start": time.perf_counter(), "wall_before": run.progress["wall_time"],
+                 "start_steps": run.progress["env_steps"]}
+    print(f"run folder: {run.run_dir}", flush=True)
+    run.bar = tqdm(total=args.total_timesteps, initial=run.progress["env_steps"], unit="step", dynamic_ncols=True,
+                   desc=f"{args.comm}+{args.mixer} {envs.canonical_name(args.env)}")
+    return run
 
-    def run_evaluation() -> None:
-        result = evaluate(learner, eval_env, args.eval_episodes, seed=args.seed + 10_000)
-        session = time.perf_counter() - session_start
-        wall = wall_before + session
-        sps = (progress["env_steps"] - start_steps) / max(session, 1e-9)
-        n_train = finished_training["episodes"]
-        row = {"env_steps": progress["env_steps"], "episodes": progress["episodes"], "win_rate": result["win_rate"],
-               "return": result["return"], "beta": result["beta"],
-               "train_win_rate": finished_training["won"] / n_train if n_train else float("nan"),
-               "train_return": finished_training["return"] / n_train if n_train else float("nan"),
-               "td_loss": progress["td_loss"],
-               "var_loss": progress["var_loss"], "epsilon": epsilon_at(args, progress["env_steps"]),
-               "wall_time": wall, "steps_per_second": sps}
-        own = env_metrics(result)
-        write_metrics_row(metrics_path, {**row, **own})
-        for k, v in {**row, **own}.items():
-            writer.add_scalar(f"charts/{k}", v, progress["env_steps"])
-        bar.write(f"step {progress['env_steps']:>9,}  episodes {progress['episodes']:>6,}  "
+
+def store_episodes(run: TrainingRun, episodes: list[dict[str, np.ndarray]], done: np.ndarray, info: dict) -> None:
+    """The episodes that ended this step into the replay buffer, and the step into the counters."""
+    for episode in episodes:
+        run.buffer.add(episode)
+        run.since_eval["return"] += float(episode["reward"].sum())
+    run.since_eval["episodes"] += len(episodes)
+    run.since_eval["won"] += int(info["won"][done].sum())
+    run.progress["env_steps"] += run.env.num_envs
+    run.progress["episodes"] += len(episodes)
+    run.bar.update(run.env.num_envs)
+
+
+def learn(run: TrainingRun, new_episodes: int) -> None:
+    """One gradient step per train_every_episodes new episodes, from the first full batch on (no
+    backlog of steps on the same first episodes while the buffer fills); target copies on schedule."""
+    args, progress = run.args, run.progress
+    if len(run.buffer) >= args.batch_size:
+        progress["episodes_since_train"] += new_episodes
+    while progress["episodes_since_train"] >= args.train_every_episodes:
+        progress["episodes_since_train"] -= args.train_every_episodes
+        progress["td_loss"], progress["var_loss"] = run.learner.train_step(run.buffer.sample(args.batch_size, run.rng))
+        progress["grad_steps"] += 1
+    if progress["episodes"] - progress["last_target_update"] >= args.target_update_episodes:
+        run.learner.update_targets()
+        progress["last_target_update"] = progress["episodes"]
+
+
+def evaluate_and_save(run: TrainingRun) -> None:
+    """Greedy test battles: a row of metrics.csv, TensorBoard and the console; then checkpoint.pt and model.pt."""
+    args, progress, since = run.args, run.progress, run.since_eval
+    result = evaluate(run.learner, run.eval_env, args.eval_episodes, seed=args.seed + 10_000)
+    session = time.perf_counter() - run.clock["session_start"]
+    wall = run.clock["wall_before"] + session
+    sps = (progress["env_steps"] - run.clock["start_steps"]) / max(session, 1e-9)
+    n_train = since["episodes"]
+    row = {"env_steps": progress["env_steps"], "episodes": progress["episodes"], "win_rate": result["win_rate"],
+           "return": result["return"], "beta": result["beta"],
+           "train_win_rate": since["won"] / n_train if n_train else float("nan"),
+           "train_return": since["return"] / n_train if n_train else float("nan"),
+           "td_loss": progress["td_loss"], "var_loss": progress["var_loss"],
+           "epsilon": epsilon_at(args, progress["env_steps"]), "wall_time": wall, "steps_per_second": sps}
+    own = env_metrics(result)
+    write_metrics_row(run.path("metrics.csv"), {**row, **own})
+    for k, v in {**row, **own}.items():
+        run.writer.add_scalar(f"charts/{k}", v, progress["env_steps"])
+    run.bar.write(f"step {progress['env_steps']:>9,}  episodes {progress['episodes']:>6,}  "
                   f"win {result['win_rate']:6.1%}  return {result['return']:5.2f}  beta {result['beta']:.3f}  "
                   f"(training {row['train_win_rate']:6.1%})  td {progress['td_loss']:.4f}  eps {row['epsilon']:.3f}  "
                   f"{sps:,.0f} steps/s" + "".join(f"  {k} {v:.3f}" for k, v in own.items()))
-        finished_training.update({"episodes": 0, "won": 0, "return": 0.0})
-        progress["last_eval"] = progress["env_steps"]
-        progress["wall_time"] = wall
-        if args.save_model:
-            save_checkpoint(checkpoint_path, learner, buffer, progress, envs.canonical_name(args.env), dims, args, rng)
-            save_model(model_path, learner, envs.canonical_name(args.env), dims, args)
+    since.update({"episodes": 0, "won": 0, "return": 0.0})
+    progress["last_eval"], progress["wall_time"] = progress["env_steps"], wall
+    if args.save_model:
+        env_name = envs.canonical_name(args.env)
+        save_checkpoint(run.path("checkpoint.pt"), run.learner, run.buffer, progress, env_name, run.dims, args,
+                        run.rng)
+        save_model(run.path("model.pt"), run.learner, env_name, run.dims, args)
 
+
+def train(args: Args) -> str:
+    """Train: collect a step of every env, store the episodes that ended, learn, and evaluate and
+    save every --eval-interval steps. Returns the run folder."""
+    run = start_run(*resumed_settings(args))
+    args, progress = run.args, run.progress
     if progress["last_eval"] < 0:
-        run_evaluation()  # the untrained policy: the curve's first point
+        evaluate_and_save(run)  # the untrained policy: the curve's first point
     while progress["env_steps"] < args.total_timesteps:
-        episodes, done, info = collect_step(learner, env, acting, epsilon_at(args, progress["env_steps"]), rng)
-        for episode in episodes:
-            buffer.add(episode)
-            finished_training["return"] += float(episode["reward"].sum())
-        finished_training["episodes"] += len(episodes)
-        finished_training["won"] += int(info["won"][done].sum())
-        progress["env_steps"] += env.num_envs
-        progress["episodes"] += len(episodes)
-        bar.update(env.num_envs)
-
-        # One gradient step per train_every_episodes new episodes, from the first full batch on (no
-        # backlog of steps on the same first episodes while the buffer fills).
-        if len(buffer) >= args.batch_size:
-            progress["episodes_since_train"] += len(episodes)
-        while progress["episodes_since_train"] >= args.train_every_episodes:
-            progress["episodes_since_train"] -= args.train_every_episodes
-            td, var = learner.train_step(buffer.sample(args.batch_size, rng))
-            progress["td_loss"], progress["var_loss"] = td, var
-            progress["grad_steps"] += 1
-        if progress["episodes"] - progress["last_target_update"] >= args.target_update_episodes:
-            learner.update_targets()
-            progress["last_target_update"] = progress["episodes"]
+        epsilon = epsilon_at(args, progress["env_steps"])
+        episodes, done, info = collect_step(run.learner, run.env, run.acting, epsilon, run.rng)
+        store_episodes(run, episodes, done, info)
+        learn(run, len(episodes))
         if progress["env_steps"] - progress["last_eval"] >= args.eval_interval:
-            run_evaluation()
+            evaluate_and_save(run)
     if progress["last_eval"] != progress["env_steps"]:
-        run_evaluation()
-    bar.close()
-    writer.close()
+        evaluate_and_save(run)
+    run.bar.close()
+    run.writer.close()
     if args.track:
+        import wandb
+
         wandb.finish()
-    return run_dir
+    return run.run_dir
 
 
 def main() -> None:

@@ -60,9 +60,9 @@ def evaluate_settings(eval_args: EvalArgs) -> list[dict[str, float]]:
     device = torch.device("cuda" if eval_args.cuda and torch.cuda.is_available() else "cpu")
     learner, run_args = vbc.load_learner(eval_args.checkpoint, device)
     comm = eval_args.comm or run_args.comm
-    if comm != "vbc" and (eval_args.delta1 or eval_args.delta2):
+    if not vbc.COMMS[comm].thresholds and (eval_args.delta1 or eval_args.delta2):
         raise ValueError(f"--delta1/--delta2 are VBC's thresholds; this evaluation runs --comm {comm}")
-    if comm == "vbc":
+    if vbc.COMMS[comm].thresholds:
         d1s = eval_args.delta1 or (run_args.delta1 if run_args.delta1 is not None else math.inf,)
         d2s = eval_args.delta2 or (run_args.delta2 if run_args.delta2 is not None else -math.inf,)
     else:

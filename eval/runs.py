@@ -22,18 +22,11 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs  # noqa: E402
+import vbc  # noqa: E402
 
-# The methods of the paper in the order its figures list them, with their vbc.py flags.
-METHODS: dict[str, list[str]] = {
-    "vbc_vdn": ["--comm", "vbc", "--mixer", "vdn"],
-    "vbc_qmix": ["--comm", "vbc", "--mixer", "qmix"],
-    "fc": ["--comm", "full", "--mixer", "vdn"],
-    "vdn": ["--comm", "none", "--mixer", "vdn"],
-    "qmix": ["--comm", "none", "--mixer", "qmix"],
-    "schednet": ["--comm", "schednet", "--mixer", "vdn"],
-}
-LABELS = {"vbc_vdn": "VBC+VDN", "vbc_qmix": "VBC+QMIX", "fc": "FC", "vdn": "VDN", "qmix": "QMIX",
-          "schednet": "SchedNet"}
+# The methods of the paper in the order its figures list them (vbc.METHODS): their vbc.py flags and labels.
+METHODS: dict[str, list[str]] = {m.name: m.flags for m in vbc.METHODS}
+LABELS: dict[str, str] = {m.name: m.label for m in vbc.METHODS}
 
 
 @dataclass

@@ -94,7 +94,7 @@ def recommend(rows: list[dict], episodes: int, tolerance: float | None = None) -
 def sweep(args: TradeoffArgs) -> tuple[list[dict], vbc.Args]:
     """One row per setting (with its Pareto and own-threshold marks), and the run's settings."""
     _, run_args = vbc.load_learner(args.checkpoint)
-    if run_args.comm != "vbc":
+    if not vbc.COMMS[run_args.comm].thresholds:
         raise ValueError(f"{args.checkpoint!r} is a --comm {run_args.comm} run; the trade-off needs a VBC model")
     if not args.delta1 or not args.delta2:
         raise ValueError("give at least one --delta1 and one --delta2")

@@ -31,7 +31,7 @@ def test_thresholds_span_full_to_no_communication(signal_checkpoint):
 
 def test_the_runs_own_thresholds_by_default_and_other_protocols(signal_checkpoint):
     own = ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, episodes=16))
-    assert len(own) == 1 and own[0]["delta1"] == vbc.DEFAULTS["signal"][1]
+    assert len(own) == 1 and own[0]["delta1"] == vbc.DEFAULTS["signal"].vdn[0]
     none = ev.evaluate_settings(ev.EvalArgs(checkpoint=signal_checkpoint, comm="none", episodes=16))
     assert none[0]["beta"] == 0.0
 

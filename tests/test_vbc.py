@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import typing
 
 import numpy as np
 import pytest
@@ -336,11 +337,15 @@ def test_the_recorder_gives_each_finished_episode_with_its_final_frame():
 
 def test_scenario_defaults_and_overrides():
     a = vbc.resolve_args(args(env="3s_vs_4z"), n_agents=3)
-    assert (a.lambda_var, a.delta1, a.delta2) == vbc.DEFAULTS["3s_vs_4z"][:3]
-    q = vbc.resolve_args(args(env="corridor", mixer="qmix"), n_agents=6)
-    assert (q.lambda_var, q.delta1, q.delta2) == (vbc.DEFAULTS["6z_vs_24zerg"][0], *vbc.DEFAULTS["6z_vs_24zerg"][3:])
+    assert (a.lambda_var, a.delta1, a.delta2) == (2.0, 0.06, 3e-4)  # DEFAULTS["3s_vs_4z"]: lambda, its VDN pair
+    q = vbc.resolve_args(args(env="corridor", mixer="qmix"), n_agents=6)  # corridor is 6z_vs_24zerg
+    assert (q.lambda_var, q.delta1, q.delta2) == (5.0, 0.03, 1e-5)
     other = vbc.resolve_args(args(env="2m_vs_1z", mixer="qmix"), n_agents=2)  # a map without a row
-    assert (other.lambda_var, other.delta1, other.delta2) == (vbc.FALLBACK_DEFAULTS[0], *vbc.FALLBACK_DEFAULTS[3:])
+    assert (other.lambda_var, other.delta1, other.delta2) == (2.0, 0.07, 0.004)
+    for comm in ("full", "none", "schednet"):  # lambda defaults to 0 without VBC's filtering; no thresholds
+        b = vbc.resolve_args(args(env="3s_vs_4z", comm=comm), n_agents=3)
+        assert (b.lambda_var, b.delta1, b.delta2) == (0.0, None, None)
+    assert vbc.resolve_args(args(env="6h_vs_8z", comm="schednet"), n_agents=6).schednet_k == 3  # N // 2
     o = vbc.resolve_args(args(env="3s_vs_4z", delta1=0.5, lambda_var=0.0), n_agents=3)
     assert (o.lambda_var, o.delta1) == (0.0, 0.5)
     fc = vbc.resolve_args(args(env="3s_vs_4z", comm="full"), n_agents=3)
@@ -354,6 +359,7 @@ def test_scenario_defaults_and_overrides():
     ({"comm": "schednet", "schednet_k": 9}, "--schednet-k must be between 1 and the number of agents"),
     ({"schednet_k": 1}, "--schednet-k needs --comm schednet"),
     ({"batch_size": 0}, "--batch-size must be >= 1"),
+    ({"comm": "vbc", "delta1": float("nan")}, "--delta1 must be a number .inf and -inf are allowed"),
 ])
 def test_bad_settings_are_refused_clearly(overrides, message):
     with pytest.raises(ValueError, match=message):
@@ -399,7 +405,7 @@ def test_a_run_leaves_its_folder_behind(tmp_path):
     for r in rows[1:]:
         assert 0.0 <= float(r["train_win_rate"]) <= 1.0 and float(r["train_return"]) > 0.0
     saved = json.load(open(os.path.join(run_dir, "args.json")))
-    assert saved["env"] == "3m" and saved["lambda_var"] == vbc.DEFAULTS["3m"][0]
+    assert saved["env"] == "3m" and saved["lambda_var"] == vbc.DEFAULTS["3m"].lambda_var
     assert any(f.startswith("events.out.tfevents") for f in os.listdir(run_dir))
     assert os.path.isfile(os.path.join(run_dir, "checkpoint.pt"))
     assert not os.path.exists(os.path.join(run_dir, "checkpoint.pt.tmp"))
@@ -416,6 +422,12 @@ def test_runs_are_named_after_the_method(comm, mixer, name):
     assert vbc.method_name(comm, mixer) == name
     assert vbc.resolve_args(args(comm=comm, mixer=mixer), n_agents=3).exp_name == name
     assert vbc.resolve_args(args(comm=comm, mixer=mixer, exp_name="mine"), n_agents=3).exp_name == "mine"
+
+
+def test_every_comm_flag_has_a_row_in_the_methods_table():
+    comm_flag = typing.get_type_hints(vbc.Args, include_extras=True)["comm"]
+    assert set(typing.get_args(comm_flag)) == set(vbc.COMMS)
+    assert {(m.comm, m.mixer) for m in vbc.METHODS} <= {(c, x) for c in vbc.COMMS for x in ("vdn", "qmix")}
 
 
 def test_same_seed_same_run(tmp_path):
