@@ -1,7 +1,7 @@
 """The end-of-training table, like the paper's Table 2: methods by scenarios, beta (communication
 overhead) with the paper's StarCraft II value beside ours where it has one, and the test win rate.
 
-    python eval/beta_table.py --runs results/runs --out results/beta_table
+    python eval/beta_table.py --runs results/grid/runs --envs 3m 3s_vs_4z 2s3z --out figures/beta_table
 
 Each run contributes the mean of its last ``--last`` evaluations (one evaluation is only
 ``--eval-episodes`` battles); the cell is the mean over seeds +- the half-width of the 95%
@@ -40,7 +40,7 @@ class TableArgs:
 
     runs: tuple[str, ...] = ("runs",)
     """folders holding run folders"""
-    out: str = "results/beta_table"
+    out: str = "figures/beta_table"
     """output path without extension (.md and .csv are written)"""
     last: int = 5
     """evaluations at the end of each run that are averaged"""

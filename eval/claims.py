@@ -1,6 +1,6 @@
 """The paper's claims, tested on run folders: one verdict per claim and scenario, with the numbers.
 
-    python eval/claims.py --runs results/runs --out results/claims
+    python eval/claims.py --runs results/grid/runs --envs 3m 3s_vs_4z 2s3z --out figures/claims
 
 The claims (the paper's section 5 and Table 2):
 
@@ -48,7 +48,7 @@ class ClaimsArgs:
 
     runs: tuple[str, ...] = ("runs",)
     """folders holding run folders"""
-    out: str = "results/claims"
+    out: str = "figures/claims"
     """output path without extension (.md and .csv are written)"""
     last: int = 5
     """evaluations at the end of each run that are averaged"""

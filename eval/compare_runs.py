@@ -1,8 +1,9 @@
 """Two sets of runs of one method, the same envs and seeds, side by side: whether they learn the
 same per env step, and how soon each reaches a win rate in wall-clock time.
 
-    python eval/compare_runs.py --before results/runs_sc2_rule results/runs_speedup_check_b6a152f \
-        --after results/runs_speedup_check --method vbc_vdn --envs 3m 3s_vs_4z --out results/training_speed/learning
+    python eval/compare_runs.py --before results/grid/runs results/training_speed/runs_before_b6a152f \
+        --after results/training_speed/runs_after --method vbc_vdn --envs 3m 3s_vs_4z \
+        --out results/training_speed/learning
 
 For code that should compute the same thing faster (the learner's speed-up): the curves against
 env steps should overlap within their bands, the curves against minutes should not. Writes

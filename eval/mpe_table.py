@@ -2,7 +2,7 @@
 distance to the landmarks, collisions, beta) and predator-prey (the predators' normalized score
 against the heuristic prey, beta) for every method found in the run folders.
 
-    python eval/mpe_table.py --runs results/runs --out results/mpe_table
+    python eval/mpe_table.py --runs results/grid/runs --out figures/mpe_table
 
 Each run contributes the mean of its last ``--last`` evaluations (columns of its metrics.csv);
 a cell is the mean over seeds +- the 95% Student-t half-width. Predator-prey's normalized score
@@ -36,7 +36,7 @@ class MpeTableArgs:
 
     runs: tuple[str, ...] = ("runs",)
     """folders holding run folders"""
-    out: str = "results/mpe_table"
+    out: str = "figures/mpe_table"
     """output path without extension (.md and .csv are written)"""
     last: int = 5
     """evaluations at the end of each run that are averaged"""

@@ -2,7 +2,8 @@
 greedy test episodes of trained models (g_t: ordered pairs that exchanged a message at step t;
 R = N(N-1)), counted by the communication counter exactly as beta is.
 
-    python eval/plot_beta_episode.py --models results/runs/3s_vs_4z__vbc_vdn__1__*/model.pt --out results/beta_episode
+    python eval/plot_beta_episode.py --models results/grid/runs/3s_vs_4z__vbc_vdn__1__*/model.pt \
+        --out figures/beta_episode
 
 One line per model (labelled by its method and seed): the mean over the episodes still running
 at step t, with a 95% Student-t band over those episodes. Writes ``<out>.png``, ``<out>.svg``
@@ -36,7 +37,7 @@ class BetaEpisodeArgs:
 
     models: tuple[str, ...]
     """model.pt or checkpoint.pt files written by vbc.py"""
-    out: str = "results/beta_episode"
+    out: str = "figures/beta_episode"
     """output path without extension (.png, .svg and .csv are written)"""
     episodes: int = 64
     """test episodes per model"""

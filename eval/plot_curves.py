@@ -1,9 +1,9 @@
 """Learning curves from run folders, like the paper's Figure 2: test win rate against environment
 steps, one panel per scenario, one line per method, the mean over seeds with a 95% band.
 
-    python eval/plot_curves.py --runs results/runs --out results/win_rate
-    python eval/plot_curves.py --runs results/runs --metric return --envs 3s_vs_4z 2s3z --out results/return
-    python eval/plot_curves.py --runs results/runs --metric distance --envs navigation --out results/navigation
+    python eval/plot_curves.py --runs results/grid/runs --out figures/win_rate
+    python eval/plot_curves.py --runs results/grid/runs --metric return --envs 3s_vs_4z 2s3z --out figures/return
+    python eval/plot_curves.py --runs results/grid/runs --metric distance --envs navigation --out figures/navigation
 
 The band is a Student-t interval over seeds at each evaluation step (eval/runs.py: mean_ci):
 mean +- t_{0.975, n-1} s / sqrt(n). ``--smooth k`` first replaces each seed's value at an
@@ -43,7 +43,7 @@ class CurveArgs:
 
     runs: tuple[str, ...] = ("runs",)
     """folders holding run folders"""
-    out: str = "results/win_rate"
+    out: str = "figures/win_rate"
     """output path without extension (.png, .svg and .csv are written)"""
     metric: str = "win_rate"
     """a column of metrics.csv: win_rate, return, beta, td_loss, or an env's own (distance, collisions, ...)"""

@@ -1,6 +1,7 @@
 """Pictures of a trained team in battle with who talks drawn in, like the paper's Figure 3b-f.
 
-    python eval/render_battles.py --model results/runs/3s_vs_4z__vbc_vdn__1__*/model.pt --out results/battle_3s_vs_4z
+    python eval/render_battles.py --model results/grid/runs/3s_vs_4z__vbc_vdn__1__*/model.pt \
+        --out figures/battle_3s_vs_4z
 
 Plays one greedy test battle of a combat scenario (communicating as the model's method does at
 execution) and writes ``<out>.gif`` (every step) and ``<out>.png`` (a strip of ``--panels``
@@ -34,7 +35,7 @@ class RenderArgs:
 
     model: str
     """model.pt or checkpoint.pt of a run on a combat scenario"""
-    out: str = "results/battle"
+    out: str = "figures/battle"
     """output path without extension (.gif and .png are written)"""
     seed: int = 12345
     """seed of the battle"""

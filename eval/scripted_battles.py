@@ -1,7 +1,7 @@
 """How a scripted team fares on each combat scenario: a reference point for learned win rates.
 
     python eval/scripted_battles.py                          # the paper's six maps and 3m
-    python eval/scripted_battles.py --envs 3s5z --episodes 512 --out results/scripted_battles
+    python eval/scripted_battles.py --envs 3s5z --episodes 512 --out figures/scripted_battles
     python eval/scripted_battles.py --team stop --no-auto-acquire   # standing still under SMAClite's idle rule
 
 The team plays ``envs.combat.scripted.attack_nearest`` (each unit attacks the nearest enemy in

@@ -1,7 +1,7 @@
 """The trade-off between winning and talking for one trained VBC model: test win rate against
 beta over a grid of thresholds (delta1, delta2), with the Pareto front marked.
 
-    python eval/tradeoff.py --checkpoint results/runs/3s_vs_4z__vbc_vdn__1__*/model.pt --out results/tradeoff
+    python eval/tradeoff.py --checkpoint results/grid/runs/3s_vs_4z__vbc_vdn__1__*/model.pt --out figures/tradeoff
 
 Every setting plays the same ``--episodes`` test battles (same seed), so the points compare.
 The grid always includes the two ends: full communication (delta1 = inf, delta2 = -inf) and
@@ -44,7 +44,7 @@ class TradeoffArgs:
 
     checkpoint: str
     """model.pt or checkpoint.pt of a VBC run"""
-    out: str = "results/tradeoff"
+    out: str = "figures/tradeoff"
     """output path without extension (.png, .svg and .csv are written)"""
     delta1: tuple[float, ...] = (0.01, 0.03, 0.1, 0.3, 1.0)
     """request thresholds of the grid"""
