@@ -44,5 +44,5 @@ def test_make_figures_remakes_the_grids_files_from_its_run_folders(small_grid, t
 
 def test_the_drivers_refuse_a_variant_they_do_not_know():
     for script in ("make_figures.sh", "run_grid.sh"):
-        done = subprocess.run(["bash", os.path.join(SCRIPTS, script), "sc2_rule"], capture_output=True, text=True)
+        done = subprocess.run(["bash", os.path.join(SCRIPTS, script), "nonsense"], capture_output=True, text=True)
         assert done.returncode == 2 and "usage: bash scripts/" in done.stderr
