@@ -381,7 +381,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, help="torch.set_num_threads(N) (default: torch's own)")
     parser.add_argument("--profile", action="store_true", help="time the phases of a default training run")
     parser.add_argument("--profile-steps", type=int, default=100_000, help="env steps of the profiled run")
-    parser.add_argument("--markdown", action="store_true", help="print the table as Markdown (for the README)")
+    parser.add_argument("--markdown", action="store_true",
+                        help="print the table as Markdown (for results/training_speed/README.md)")
     parser.add_argument("--baseline", metavar="REF", help="compare this tree with git ref REF (e.g. b6a152f)")
     parser.add_argument("--skip-e2e", action="store_true", help="baseline: without the end-to-end runs")
     parser.add_argument("--e2e-steps", type=int, default=300_000, help="baseline: env steps of each end-to-end run")

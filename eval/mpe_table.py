@@ -9,7 +9,8 @@ a cell is the mean over seeds +- the 95% Student-t half-width. Predator-prey's n
 is the catches per episode divided by those of the heuristic predators against the same
 heuristic prey (eval/predator_prey_match.py, ``--reference-episodes`` episodes): above 1, the
 learned predators beat the hand-written ones. The paper's navigation figures are given beside
-ours; its distances are on another scale (see README), so compare the ordering, not the values.
+ours; its distances are on another scale (the paper does not say how it averages them: ours is
+envs/navigation.py's mean over landmarks and steps), so compare the ordering, not the values.
 Writes ``<out>.md`` and ``<out>.csv``.
 """
 

@@ -66,7 +66,7 @@ def test_run_path_names_the_restart_find_runs_keeps_and_what_exists_when_none_ma
 
 
 def test_the_shell_scripts_way_to_find_a_run_works_from_a_plain_checkout(tmp_path):
-    # results/*.sh call `python eval/runs.py` with no PYTHONPATH set: it must find the repository.
+    # scripts/*.sh call `python eval/runs.py` with no PYTHONPATH set: it must find the repository.
     make_run(tmp_path, "3m", "vdn", 1, [0, 100], {"win_rate": [0.0, 0.5]}, stamp=1)
     script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "eval", "runs.py")
     environment = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
