@@ -393,7 +393,7 @@ def resolve_args(args: Args, n_agents: int) -> Args:
         lambda_var = defaults.lambda_var if comm.thresholds else 0.0
     if not math.isfinite(lambda_var) or lambda_var < 0:
         raise ValueError(f"--lambda-var must be a finite number >= 0, got {lambda_var}")
-    k = args.schednet_k or defaults.schednet_k or default_schednet_k(n_agents)
+    k = args.schednet_k if args.schednet_k is not None else defaults.schednet_k or default_schednet_k(n_agents)
     if comm.importance and not 1 <= k <= n_agents:
         raise ValueError(f"--schednet-k must be between 1 and the number of agents ({n_agents}), got {k}")
     if args.total_timesteps is None:

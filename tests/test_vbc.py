@@ -357,6 +357,7 @@ def test_scenario_defaults_and_overrides():
     ({"lambda_var": -1.0}, "--lambda-var must be a finite number >= 0"),
     ({"comm": "full", "delta2": 0.1}, "--delta1/--delta2 are VBC's thresholds; they need --comm vbc"),
     ({"comm": "schednet", "schednet_k": 9}, "--schednet-k must be between 1 and the number of agents"),
+    ({"comm": "schednet", "schednet_k": 0}, "--schednet-k must be between 1 and the number of agents"),
     ({"schednet_k": 1}, "--schednet-k needs --comm schednet"),
     ({"batch_size": 0}, "--batch-size must be >= 1"),
     ({"comm": "vbc", "delta1": float("nan")}, "--delta1 must be a number .inf and -inf are allowed"),
