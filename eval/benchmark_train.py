@@ -114,11 +114,17 @@ def acting_step(env: object, learner: object, epsilon: float, rng: np.random.Gen
     return old_step
 
 
-def gradient_step_ms(env: object, episodes: list[dict[str, np.ndarray]], args: object, seconds: float) -> float:
-    """ms per ``learner.train_step(buffer.sample(32, rng))``, a call that old and new vbc.py both take."""
-    learner, buffer, rng = make_learner(args, env), vbc.EpisodeBuffer(len(episodes)), np.random.default_rng(0)
+def filled_buffer(episodes: list[dict[str, np.ndarray]]) -> object:
+    """A replay buffer holding exactly ``episodes``."""
+    buffer = vbc.EpisodeBuffer(len(episodes))
     for ep in episodes:
         buffer.add(ep)
+    return buffer
+
+
+def gradient_step_ms(env: object, episodes: list[dict[str, np.ndarray]], args: object, seconds: float) -> float:
+    """ms per ``learner.train_step(buffer.sample(32, rng))``, a call that old and new vbc.py both take."""
+    learner, buffer, rng = make_learner(args, env), filled_buffer(episodes), np.random.default_rng(0)
     return 1000 / per_second(lambda: learner.train_step(buffer.sample(32, rng)), seconds)
 
 
@@ -127,10 +133,8 @@ def gru_floor_ms(env_name: str, env: object, episodes: list[dict[str, np.ndarray
     """ms of the GRU's work in one VDN gradient step at batch 32 (online forward and backward, target
     forward), as the step runs it and with every packed row in one step: the same matrix products
     and elementwise work without the per-step loop, a floor for any loop over time on this CPU."""
-    learner, buffer = make_learner(vbc.Args(env=env_name, comm="none", mixer="vdn"), env), vbc.EpisodeBuffer(200)
-    for ep in episodes:
-        buffer.add(ep)
-    batch = learner.batch_to_device(buffer.sample(32, np.random.default_rng(0)))
+    learner = make_learner(vbc.Args(env=env_name, comm="none", mixer="vdn"), env)
+    batch = learner.batch_to_device(filled_buffer(episodes).sample(32, np.random.default_rng(0)))
     sizes = [size * env.n_agents for size in batch["batch_sizes"]]
     online, target = learner.agent.gru, learner.target_agent.gru
     x = torch.randn(sum(sizes), online.hidden_size, generator=torch.Generator().manual_seed(0), requires_grad=True)

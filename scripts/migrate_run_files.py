@@ -35,9 +35,10 @@ NUMPY_GLOBALS = [np._core.multiarray._reconstruct, np.ndarray, np.dtype,
                  *[type(np.dtype(t)) for t in (np.float32, np.float64, np.int64, np.int32, np.bool_, np.uint8)]]
 
 
-def load_old_file(path: str) -> dict:
+def load_old_file(path: str) -> object:
+    """vbc.load_without_pickle (its clear errors included), numpy arrays allowed besides."""
     with torch.serialization.safe_globals(NUMPY_GLOBALS):
-        return torch.load(path, map_location="cpu", weights_only=True)
+        return vbc.load_without_pickle(path)
 
 
 def upgraded_env_kwargs(payload: dict) -> str:
