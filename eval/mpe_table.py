@@ -12,7 +12,8 @@ heuristic prey (eval/predator_prey_match.py, ``--reference-episodes`` episodes):
 learned predators beat the hand-written ones. The paper's navigation figures are given beside
 ours; its distances are on another scale (the paper does not say how it averages them: ours is
 envs/navigation.py's mean over landmarks and steps), so compare the ordering, not the values.
-Writes ``<out>.md`` and ``<out>.csv``.
+Each table ends with random play (uniform random actions) on the runs' test battles: the floor a
+learned team has to beat. Writes ``<out>.md`` and ``<out>.csv``.
 """
 
 from __future__ import annotations
@@ -21,10 +22,12 @@ import os
 import sys
 from dataclasses import dataclass
 
+import numpy as np
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import vbc  # noqa: E402
 from eval.runs import find_runs, label, summarize, write_table  # noqa: E402
 
 # The paper's cooperative navigation figures (6 agents): average distance, collisions.
@@ -44,6 +47,8 @@ class MpeTableArgs:
     """evaluations at the end of each run that are averaged"""
     reference_episodes: int = 100
     """episodes of heuristic predators against heuristic prey for the normalized score"""
+    random_episodes: int = 256
+    """test battles played by random play (the final test's, vbc.TEST_SEED); 0 leaves the row out"""
 
 
 def heuristic_catches(episodes: int) -> float:
@@ -52,15 +57,52 @@ def heuristic_catches(episodes: int) -> float:
     return play("heuristic", "heuristic", episodes, seed=0)["catches"]
 
 
+def random_play(env_name: str, episodes: int, seed: int = vbc.TEST_SEED) -> dict[str, float]:
+    """Mean return and the env's own episode metrics of uniform random actions, one episode of each
+    of ``episodes`` battles seeded as the final test seeds them, with the standard error of each."""
+    battles = vbc.make_env(env_name, episodes, seed, {})
+    rng = np.random.default_rng(seed)
+    _, _, avail = battles.reset(seed=seed)
+    active, returns, metrics = np.ones(episodes, dtype=bool), np.zeros(episodes), {}
+    while active.any():
+        _, _, avail, reward, done, info = battles.step((rng.random(avail.shape) * avail).argmax(-1))
+        returns += np.where(active, reward, 0.0)
+        finished = active & done
+        for key, values in info.items():
+            if key.startswith("episode_") and key != "episode_length":
+                metrics.setdefault(key[len("episode_"):], np.zeros(episodes))[finished] = values[finished]
+        active &= ~done
+    result = {}
+    for key, values in {"return": returns, **metrics}.items():
+        result[key] = float(values.mean())
+        result[f"{key}_se"] = float(values.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0
+    return result
+
+
+def random_row(env_name: str, episodes: int, metrics: tuple[str, ...]) -> dict:
+    """random_play as a table row: the mean +- 1.96 standard errors over its battles."""
+    played = random_play(env_name, episodes)
+    row = {"env": env_name, "method": "random", "seeds": 0, "env_steps": 0,
+           "source": f"random play on the {episodes} test battles"}
+    for metric in metrics:
+        row[metric] = played.get(metric, 0.0)
+        row[f"{metric}_ci"] = 1.96 * played.get(f"{metric}_se", 0.0)
+    return row
+
+
 def table(args: MpeTableArgs, reference_catches: float | None = None) -> list[dict]:
     """Rows for navigation and predator_prey runs; ``reference_catches`` is computed if not given."""
     runs = find_runs(args.runs)
     navigation = summarize([r for r in runs if r.env == "navigation"], ("distance", "collisions", "beta", "return"),
                            args.last)
+    if navigation and args.random_episodes > 0:
+        navigation.append(random_row("navigation", args.random_episodes, ("distance", "collisions", "beta", "return")))
     for row in navigation:
         row["paper_distance"], row["paper_collisions"] = PAPER_NAVIGATION.get(row["method"], (float("nan"),) * 2)
     predators = [r for r in runs if r.env == "predator_prey"]
     prey_rows = summarize(predators, ("catches", "beta"), args.last)
+    if prey_rows and args.random_episodes > 0:
+        prey_rows.append(random_row("predator_prey", args.random_episodes, ("catches", "beta")))
     if prey_rows:
         reference = reference_catches if reference_catches is not None else heuristic_catches(args.reference_episodes)
         for row in prey_rows:
@@ -77,6 +119,13 @@ def pm(row: dict, metric: str, fmt: str) -> str:
     return format(row[metric], fmt) + (f" ± {format(half, fmt)}" if half > 0 else "")
 
 
+def name_seeds_steps(row: dict) -> str:
+    """The first three cells of a row; random play has no seeds and no training."""
+    if row["method"] == "random":
+        return "| random play | - | - |"
+    return f"| {label(row['method'])} | {row['seeds']} | {row['env_steps']:,} |"
+
+
 def markdown(rows: list[dict]) -> str:
     lines = []
     navigation = [r for r in rows if r["env"] == "navigation"]
@@ -88,7 +137,7 @@ def markdown(rows: list[dict]) -> str:
         for r in navigation:
             paper_d = "" if r["paper_distance"] != r["paper_distance"] else f" ({r['paper_distance']:.3f})"
             paper_c = "" if r["paper_collisions"] != r["paper_collisions"] else f" ({r['paper_collisions']:.3f})"
-            lines.append(f"| {label(r['method'])} | {r['seeds']} | {r['env_steps']:,} | {pm(r, 'distance', '.3f')}"
+            lines.append(f"{name_seeds_steps(r)} {pm(r, 'distance', '.3f')}"
                          f"{paper_d} | {pm(r, 'collisions', '.3f')}{paper_c} | {pm(r, 'beta', '.1%')} | "
                          f"{pm(r, 'return', '.2f')} |")
         lines.append("")
@@ -99,7 +148,7 @@ def markdown(rows: list[dict]) -> str:
                   f"{'; '.join(dict.fromkeys(r['source'] for r in predators))}", "",
                   "| method | seeds | steps | catches per episode | normalized score | beta |", "|---" * 6 + "|"]
         for r in predators:
-            lines.append(f"| {label(r['method'])} | {r['seeds']} | {r['env_steps']:,} | {pm(r, 'catches', '.2f')} | "
+            lines.append(f"{name_seeds_steps(r)} {pm(r, 'catches', '.2f')} | "
                          f"{pm(r, 'normalized_score', '.3f')} | {pm(r, 'beta', '.1%')} |")
         lines.append("")
     return "\n".join(lines)

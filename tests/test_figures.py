@@ -221,8 +221,11 @@ def test_a_seed_trained_further_is_summarized_at_the_other_seeds_budget(tmp_path
 
 
 def test_mpe_table_navigation_and_predator_scores(grid):
-    rows = mpe_table.table(mpe_table.MpeTableArgs(runs=(str(grid),), last=1), reference_catches=3.0)
+    rows = mpe_table.table(mpe_table.MpeTableArgs(runs=(str(grid),), last=1, random_episodes=4), reference_catches=3.0)
     nav = {r["method"]: r for r in rows if r["env"] == "navigation"}
+    # Random play's row: its own battles' figures, the same as a direct call on those battles.
+    assert nav["random"]["distance"] == pytest.approx(mpe_table.random_play("navigation", 4)["distance"])
+    assert nav["random"]["beta"] == 0.0 and 0.0 < nav["random"]["distance"] < 2.0
     assert nav["vbc_vdn"]["distance"] == pytest.approx(0.41) and nav["vdn"]["distance"] == pytest.approx(0.51)
     assert nav["vbc_vdn"]["collisions"] == pytest.approx(1.01) and nav["vbc_vdn"]["paper_distance"] == 2.687
     pp = {r["method"]: r for r in rows if r["env"] == "predator_prey"}
@@ -230,6 +233,7 @@ def test_mpe_table_navigation_and_predator_scores(grid):
     text = mpe_table.markdown(rows)
     assert "| VBC+VDN | 2 | 500 | 0.410 ± " in text and "(2.687)" in text
     assert "| QMIX | 1 | 500 | 3.00 | 1.000 |" in text
+    assert "| random play | - | - |" in text and "random play on the 4 test battles" in text
 
 
 # ----------------------------------------------------------------------------- the paper's claims
