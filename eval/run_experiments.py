@@ -161,8 +161,9 @@ def plan(args: RunnerArgs, base: list[str] | None = None) -> list[Job]:
     for env in args.envs:
         canonical = envs.canonical_name(env)
         run_env = env_key(canonical, env_kwargs)
-        for method in args.methods:
-            for seed in range(args.first_seed, args.first_seed + args.seeds):
+        # Seed by seed: a grid stopped part-way leaves every method with as many seeds as the others.
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
+            for method in args.methods:
                 run = existing.get((run_env, method, seed))
                 total = ["--total-timesteps", str(args.total_timesteps)]
                 new_flags = ["--env", env, "--exp-name", method, "--seed", str(seed), "--run-dir", args.run_dir,

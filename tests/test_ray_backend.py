@@ -125,7 +125,7 @@ def test_a_grid_runs_on_ray_and_skips_resumes_and_extends_as_locally(cluster, tm
     assert rows(runs[0].path) == rows(local)
 
     logs = {r.seed: log_of(args.run_dir, f"signal__vdn__{r.seed}") for r in runs if r.method == "vdn"}
-    assert run_experiments.run_grid(args)["skipped"] == outcome["skipped"] + sorted(outcome["finished"])
+    assert run_experiments.run_grid(args)["skipped"] == [j.name for j in run_experiments.plan(args)]
     assert {seed: log_of(args.run_dir, f"signal__vdn__{seed}") for seed in logs} == logs  # nothing ran
 
     # A larger budget extends finished runs from their checkpoints, in their folders.

@@ -106,7 +106,7 @@ def test_finished_runs_are_skipped_and_cut_ones_resumed(fake, monkeypatch):
     assert statuses == {"3m__vbc_vdn__1": "done", "3m__vbc_vdn__2": "done", "3m__vdn__1": "done",
                         "3m__vdn__2": "resume"}
     outcome = run_experiments.run_grid(runner())
-    assert outcome == {"skipped": ["3m__vbc_vdn__1", "3m__vbc_vdn__2", "3m__vdn__1"], "finished": ["3m__vdn__2"],
+    assert outcome == {"skipped": ["3m__vbc_vdn__1", "3m__vdn__1", "3m__vbc_vdn__2"], "finished": ["3m__vdn__2"],
                        "failed": []}
     (resumed,) = calls()
     assert "--resume" in resumed["argv"] and "--env" not in resumed["argv"]
@@ -116,6 +116,13 @@ def test_finished_runs_are_skipped_and_cut_ones_resumed(fake, monkeypatch):
     assert run_experiments.run_grid(runner())["skipped"] and calls() == []  # all done: nothing runs
     # A larger budget extends every run from its checkpoint.
     assert {j.status for j in run_experiments.plan(runner(total_timesteps=500))} == {"resume"}
+
+
+def test_runs_start_seed_by_seed(fake):
+    """Every method's seed 1 before any seed 2: a grid stopped part-way leaves the methods level."""
+    runner, _ = fake
+    names = [j.name for j in run_experiments.plan(runner())]
+    assert names == ["3m__vbc_vdn__1", "3m__vdn__1", "3m__vbc_vdn__2", "3m__vdn__2"]
 
 
 def test_extra_vbc_flags_reach_new_runs(fake):
