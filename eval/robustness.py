@@ -132,7 +132,7 @@ def check(args: RobustnessArgs) -> None:
         raise ValueError("--drop-probs takes one or more probabilities in (0, 1]")
     for p in args.drop_probs:
         if not 0.0 < p <= 1.0:
-            raise ValueError(f"--drop-probs take probabilities in (0, 1] (drop 0 is always played), got {p:g}")
+            raise ValueError(f"--drop-probs take probabilities in (0, 1] (drop 0 is always in the table), got {p:g}")
     if args.episodes < 2:
         raise ValueError(f"--episodes must be >= 2 (a standard error needs two battles), got {args.episodes}")
 
@@ -149,10 +149,9 @@ def robustness(args: RobustnessArgs) -> tuple[list[dict], list[str]]:
     plans = []  # per run: (run, setting, cached entries, {drop: figures or None to play})
     for run in runs:
         setting = setting_of(run)
-        path = os.path.join(run.path, "robustness.json")
+        stored = read_json(run.file("robustness.json")) or {"results": []}
         # Entries of an earlier model are dropped: its model.pt has been overwritten.
-        cached = [e for e in (read_json(path if os.path.exists(path) else None) or {"results": []})["results"]
-                  if e["model_env_steps"] == run.env_steps]
+        cached = [e for e in stored["results"] if e["model_env_steps"] == run.env_steps]
         found = {}
         for drop in drops:
             wanted = key(drop, args.episodes, args.seed, setting, run.env_steps)
@@ -161,9 +160,10 @@ def robustness(args: RobustnessArgs) -> tuple[list[dict], list[str]]:
         if found[0.0] is None:
             found[0.0] = final_test(run, setting, args.episodes, args.seed)
         plans.append((run, setting, cached, found))
-    missing = [p for p in plans if p[0].file("model.pt") is None and None in p[3].values()]
-    plans = [p for p in plans if p not in missing]
-    left_out = [f"{r.env} {label(r.method)} seed {r.seed}" for r, *_ in missing]
+    playable = [p[0].file("model.pt") is not None or None not in p[3].values() for p in plans]
+    left_out = [f"{r.env} {label(r.method)} seed {r.seed}" for (r, *_), ok in zip(plans, playable, strict=True)
+                if not ok]
+    plans = [p for p, ok in zip(plans, playable, strict=True) if ok]
     todo = sum(v is None for p in plans for v in p[3].values())
     rows = []
     with tqdm(total=todo, desc=f"robustness: settings of {args.episodes} battles", unit="setting",
@@ -254,8 +254,9 @@ def main() -> None:
         raise SystemExit("error: no run has model.pt or these results in its robustness.json: "
                          f"{', '.join(left_out)}")
     drops = (0.0, *dict.fromkeys(args.drop_probs))
-    text = markdown(summary(rows, drops), drops, args, left_out)
-    write_table(text, summary(rows, drops), args.out)
+    table = summary(rows, drops)
+    text = markdown(table, drops, args, left_out)
+    write_table(text, table, args.out)
     write_rows(rows, args.out + "_runs.csv")
     print(text)
     print(f"wrote {args.out}.md, {args.out}.csv and {args.out}_runs.csv")
