@@ -23,6 +23,8 @@ those of every run's final test). Each run folder gets ``calibration.csv`` (the 
 ``calibration.json`` (the grid, and each rule's choice with its validation and test figures); a
 later call reuses them for the same model, grid and battles and only plays what is new.
 ``--out`` (default ``<first --runs>/calibration``) gets one row per run and rule as CSV and Markdown.
+A run folder without model.pt (only seed 1's is committed) is summarized from its calibration.json
+where that holds everything asked; anything new needs the model.
 """
 
 from __future__ import annotations
@@ -74,6 +76,15 @@ class CalibrateArgs:
     """summary path without extension (.csv and .md); default <first --runs>/calibration"""
 
 
+def model_of(run: Run) -> str:
+    """The run's model.pt, or a clear error where the calibration asked for needs one it lacks."""
+    path = run.file("model.pt")
+    if path is None:
+        raise ValueError(f"{run.path} has no model.pt and its calibration.json does not hold what was asked "
+                         "(this grid, these battles, these rules): calibrate it where its model is")
+    return path
+
+
 def validation_grid(run: Run, args: CalibrateArgs, cached: dict | None) -> list[dict]:
     """Every setting's validation figures: from ``cached`` (the run's calibration.json) where it
     holds this model on these battles and grid, else played now."""
@@ -83,7 +94,7 @@ def validation_grid(run: Run, args: CalibrateArgs, cached: dict | None) -> list[
     grids = [(args.delta1, args.delta2), ((math.inf,), (-math.inf,)), ((-math.inf,), (math.inf,))]
     rows = []
     for d1s, d2s in grids:
-        rows += evaluate_settings(EvalArgs(checkpoint=run.file("model.pt"), delta1=tuple(d1s), delta2=tuple(d2s),
+        rows += evaluate_settings(EvalArgs(checkpoint=model_of(run), delta1=tuple(d1s), delta2=tuple(d2s),
                                            episodes=args.validation_episodes, seed=vbc.VALIDATION_SEED))
     return [{"delta1": r["delta1"], "delta2": r["delta2"], **{k: r[k] for k in FIGURES}} for r in rows]
 
@@ -138,7 +149,7 @@ def calibrate_run(run: Run, rules: dict[str, float], args: CalibrateArgs) -> dic
         chosen = rows[index]
         setting = (chosen["delta1"], chosen["delta2"])
         if setting not in tested:
-            (test,) = evaluate_settings(EvalArgs(checkpoint=run.file("model.pt"), delta1=(setting[0],),
+            (test,) = evaluate_settings(EvalArgs(checkpoint=model_of(run), delta1=(setting[0],),
                                                  delta2=(setting[1],), episodes=args.test_episodes, seed=vbc.TEST_SEED))
             tested[setting] = {"seed": vbc.TEST_SEED, "episodes": args.test_episodes, **{k: test[k] for k in FIGURES}}
         choices[rule] = {"budget": budget, "delta1": setting[0], "delta2": setting[1],
@@ -167,9 +178,6 @@ def calibrate(args: CalibrateArgs) -> list[dict]:
     if not runs:
         raise ValueError(f"no VBC runs of {', '.join(args.methods)} under {', '.join(args.runs)}"
                          + (f" on {', '.join(args.envs)}" if args.envs else ""))
-    missing = [r.path for r in runs if r.file("model.pt") is None]
-    if missing:
-        raise ValueError(f"runs without model.pt cannot be calibrated: {', '.join(missing)}")
     rules = budgets(runs, found, args)
     summary = []
     for i, run in enumerate(runs, 1):

@@ -1,9 +1,11 @@
 """Thresholds chosen on validation battles by a stated rule and tested on held-out ones
 (eval/calibrate.py), and VBC against SchedNet at equal talk (eval/equal_beta.py)."""
 
+import dataclasses
 import json
 import math
 import os
+import shutil
 import sys
 
 import pytest
@@ -118,3 +120,14 @@ def test_vbc_at_a_fraction_of_schednets_beta_is_compared_on_the_same_test_battle
     for ext in (".csv", ".md", "_3m.png", "_3m.svg"):
         assert os.path.isfile(out + ext)
     assert "beta <= schednet / 10" in open(out + ".md").read()
+
+
+def test_runs_without_their_model_are_summarized_from_their_calibration(runs, tmp_path):
+    """Only seed 1's model.pt is committed: a fresh clone remakes the tables from calibration.json."""
+    asked = calibrate.CalibrateArgs(runs=(str(tmp_path / "runs"),), beta_budget=(0.05,), **GRID)
+    calibrate.calibrate(calibrate.CalibrateArgs(runs=(runs,), beta_budget=(0.05,), **GRID))
+    shutil.copytree(runs, asked.runs[0], ignore=shutil.ignore_patterns("model.pt", "checkpoint.pt", "replay"))
+    assert calibrate.calibrate(asked) == calibrate.calibrate(calibrate.CalibrateArgs(runs=(runs,), beta_budget=(0.05,),
+                                                                                        **GRID))
+    with pytest.raises(ValueError, match="has no model.pt and its calibration.json does not hold what was asked"):
+        calibrate.calibrate(dataclasses.replace(asked, validation_episodes=4))
