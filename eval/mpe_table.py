@@ -13,7 +13,9 @@ learned predators beat the hand-written ones. The paper's navigation figures are
 ours; its distances are on another scale (the paper does not say how it averages them: ours is
 envs/navigation.py's mean over landmarks and steps), so compare the ordering, not the values.
 Each table ends with random play (uniform random actions) on the runs' test battles: the floor a
-learned team has to beat. Writes ``<out>.md`` and ``<out>.csv``.
+learned team has to beat. Navigation also has agents parked one on each landmark from the first
+step (distance 0): where two landmarks lie closer than two agents' radii their agents touch, so
+perfect cover itself collides, more than random play does. Writes ``<out>.md`` and ``<out>.csv``.
 """
 
 from __future__ import annotations
@@ -90,6 +92,28 @@ def random_row(env_name: str, episodes: int, metrics: tuple[str, ...]) -> dict:
     return row
 
 
+def parked_row(episodes: int, seed: int = vbc.TEST_SEED) -> dict:
+    """Navigation's collisions of agents parked one on each landmark for the whole episode, on the
+    test battles: the price of perfect cover (distance 0)."""
+    from envs.navigation import collisions
+
+    battles = vbc.make_env("navigation", episodes, seed, {})
+    battles.reset(seed=seed)
+    steps = battles.episode_limit
+    per_battle = []
+    for game in battles.envs:
+        world = game.unwrapped.world
+        landmarks = np.array([lm.state.p_pos for lm in world.landmarks])
+        per_battle.append(steps * collisions(landmarks, np.array([a.size for a in world.agents])))
+    per_battle = np.array(per_battle, dtype=np.float64)
+    nan = float("nan")
+    return {"env": "navigation", "method": "parked", "seeds": 0, "env_steps": 0,
+            "source": f"agents parked on the landmarks of the {episodes} test battles",
+            "distance": 0.0, "distance_ci": 0.0, "collisions": float(per_battle.mean()),
+            "collisions_ci": 1.96 * float(per_battle.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0,
+            "beta": 0.0, "beta_ci": 0.0, "return": nan, "return_ci": 0.0}
+
+
 def table(args: MpeTableArgs, reference_catches: float | None = None) -> list[dict]:
     """Rows for navigation and predator_prey runs; ``reference_catches`` is computed if not given."""
     runs = find_runs(args.runs)
@@ -97,6 +121,7 @@ def table(args: MpeTableArgs, reference_catches: float | None = None) -> list[di
                            args.last)
     if navigation and args.random_episodes > 0:
         navigation.append(random_row("navigation", args.random_episodes, ("distance", "collisions", "beta", "return")))
+        navigation.append(parked_row(args.random_episodes))
     for row in navigation:
         row["paper_distance"], row["paper_collisions"] = PAPER_NAVIGATION.get(row["method"], (float("nan"),) * 2)
     predators = [r for r in runs if r.env == "predator_prey"]
@@ -115,14 +140,16 @@ def table(args: MpeTableArgs, reference_catches: float | None = None) -> list[di
 
 
 def pm(row: dict, metric: str, fmt: str) -> str:
+    if row[metric] != row[metric]:
+        return "-"
     half = row[f"{metric}_ci"]
     return format(row[metric], fmt) + (f" ± {format(half, fmt)}" if half > 0 else "")
 
 
 def name_seeds_steps(row: dict) -> str:
     """The first three cells of a row; random play has no seeds and no training."""
-    if row["method"] == "random":
-        return "| random play | - | - |"
+    if row["method"] in ("random", "parked"):
+        return f"| {'random play' if row['method'] == 'random' else 'parked on the landmarks'} | - | - |"
     return f"| {label(row['method'])} | {row['seeds']} | {row['env_steps']:,} |"
 
 

@@ -226,6 +226,12 @@ def test_mpe_table_navigation_and_predator_scores(grid):
     # Random play's row: its own battles' figures, the same as a direct call on those battles.
     assert nav["random"]["distance"] == pytest.approx(mpe_table.random_play("navigation", 4)["distance"])
     assert nav["random"]["beta"] == 0.0 and 0.0 < nav["random"]["distance"] < 2.0
+    # Parked on the landmarks: no distance, and a collision for each pair of landmarks closer than two radii.
+    battles = vbc.make_env("navigation", 4, vbc.TEST_SEED, {})
+    battles.reset(seed=vbc.TEST_SEED)
+    close = [sum(np.linalg.norm(p - q) < 0.3 for i, p in enumerate(lm) for q in lm[i + 1:])
+             for lm in ([mark.state.p_pos for mark in g.unwrapped.world.landmarks] for g in battles.envs)]
+    assert nav["parked"]["distance"] == 0.0 and nav["parked"]["collisions"] == pytest.approx(25 * np.mean(close))
     assert nav["vbc_vdn"]["distance"] == pytest.approx(0.41) and nav["vdn"]["distance"] == pytest.approx(0.51)
     assert nav["vbc_vdn"]["collisions"] == pytest.approx(1.01) and nav["vbc_vdn"]["paper_distance"] == 2.687
     pp = {r["method"]: r for r in rows if r["env"] == "predator_prey"}
@@ -234,6 +240,7 @@ def test_mpe_table_navigation_and_predator_scores(grid):
     assert "| VBC+VDN | 2 | 500 | 0.410 ± " in text and "(2.687)" in text
     assert "| QMIX | 1 | 500 | 3.00 | 1.000 |" in text
     assert "| random play | - | - |" in text and "random play on the 4 test battles" in text
+    assert "| parked on the landmarks | - | - | 0.000 |" in text
 
 
 # ----------------------------------------------------------------------------- the paper's claims
