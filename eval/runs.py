@@ -297,17 +297,27 @@ def save_figure(fig, out: str) -> None:
 
 
 def main() -> None:
-    """Print one run's folder, for shell scripts: ``python eval/runs.py --runs DIR ENV METHOD SEED``."""
+    """For shell scripts: print one run's folder (``python eval/runs.py --runs DIR ENV METHOD SEED``), or
+    which of some envs have runs (``python eval/runs.py --runs DIR --present ENV ...``), in the order given."""
     import argparse
 
-    parser = argparse.ArgumentParser(description="print the folder of one run (the most advanced restart)")
+    parser = argparse.ArgumentParser(description="print the folder of one run (the most advanced restart), or "
+                                                 "with --present the envs given that have runs")
     parser.add_argument("--runs", action="append", help="a folder holding run folders (repeatable; default runs)")
-    parser.add_argument("env")
-    parser.add_argument("method", help=f"one of {', '.join(METHODS)} (or another --exp-name)")
-    parser.add_argument("seed", type=int)
+    parser.add_argument("--present", nargs="+", metavar="ENV", help="print those of these envs that have runs")
+    parser.add_argument("env", nargs="?")
+    parser.add_argument("method", nargs="?", help=f"one of {', '.join(METHODS)} (or another --exp-name)")
+    parser.add_argument("seed", nargs="?", type=int)
     args = parser.parse_args()
+    roots = args.runs or ["runs"]
+    if args.present:
+        found = {run.env for run in find_runs(roots)}
+        print(" ".join(env for env in args.present if env in found))
+        return
+    if args.seed is None:
+        parser.error("give ENV METHOD SEED, or --present ENV ...")
     try:
-        print(run_path(args.runs or ["runs"], args.env, args.method, args.seed))
+        print(run_path(roots, args.env, args.method, args.seed))
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
 

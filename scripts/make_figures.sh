@@ -12,7 +12,11 @@
 #   fidelity_3m the 3m grid under StarCraft II's clock with final tests and calibrated thresholds
 #               (scripts/run_grid.sh fidelity_3m), and the lambda check (scripts/run_grid.sh lambda):
 #               results/fidelity_3m/runs/ and results/lambda/runs_x*/ into results/fidelity_3m/ and
-#               results/lambda/.
+#               results/lambda/;
+#   paper       the paper's experiment (scripts/run_grid.sh paper): results/paper/runs/ into
+#               results/paper/, every figure and table of results/REPORT.md (RUNS and OUT override the
+#               folders, MAPS the maps; CALIBRATE_ARGS and ROBUSTNESS_ARGS are given to calibrate.py
+#               and robustness.py, as they were to run_grid.sh paper).
 # For the grid, RUNS and OUT override the folders, COMBAT names the combat runs to draw as eval/runs.py
 # names them (runs made under today's defaults by their scenario) and MPE=0 leaves out navigation and
 # predator-prey:
@@ -111,7 +115,45 @@ fidelity_3m() {
   done
 }
 
+# The paper's experiment (bash scripts/run_grid.sh paper): every figure and table of results/REPORT.md,
+# for the maps that have runs so far. Runs without model.pt (only seed 1's is committed) count through
+# the calibration.json and robustness.json that run_grid.sh left in their folders.
+paper() {
+  root=${RUNS:-results/paper/runs}
+  out=${OUT:-results/paper}
+  read -r -a maps <<< "${MAPS:-MMM 2s3z 3s5z 3s_vs_4z 6h_vs_8z 6z_vs_24zerg}"
+  read -r -a combat <<< "$(python eval/runs.py --runs "$root" --present "${maps[@]}")"
+  # What run_grid.sh paper played for each run; the same here, so that only its cached results are read.
+  calibration=(--schednet-fractions 2 10 ${CALIBRATE_ARGS:-})
+  read -r -a mpe <<< "$(python eval/runs.py --runs "$root" --present navigation predator_prey)"
+  mkdir -p "$out"
+  if (( ${#combat[@]} )); then
+    curves=(python eval/plot_curves.py --runs "$root" --smooth 5 --envs "${combat[@]}")
+    "${curves[@]}" --out "$out/win_rate"  # Figure 2: per map
+    "${curves[@]}" --metric beta --out "$out/beta_curves"
+    python eval/aggregate.py --runs "$root" --envs "${combat[@]}" --out "$out/aggregate"  # Figure 2: over maps
+    python eval/beta_table.py --runs "$root" --envs "${combat[@]}" --out "$out/beta_table"  # Table 2
+    python eval/claims.py --runs "$root" --envs "${combat[@]}" --out "$out/claims"
+    python eval/calibrate.py --runs "$root" --envs "${combat[@]}" "${calibration[@]}" --out "$out/calibration"
+    python eval/equal_beta.py --runs "$root" --envs "${combat[@]}" --out "$out/equal_beta"
+    python eval/pareto.py --runs "$root" --envs "${combat[@]}" --out "$out/pareto"
+    python eval/robustness.py --runs "$root" --envs "${combat[@]}" ${ROBUSTNESS_ARGS:-} --out "$out/robustness"
+    for env in "${combat[@]:0:2}"; do  # Figure 3: seed 1's models of the first two maps
+      vdn=$(python eval/runs.py --runs "$root" "$env" vbc_vdn 1)/model.pt
+      qmix=$(python eval/runs.py --runs "$root" "$env" vbc_qmix 1)/model.pt
+      python eval/plot_beta_episode.py --models "$vdn" "$qmix" --out "$out/beta_episode_$env"
+      python eval/render_battles.py --model "$vdn" --out "$out/battle_$env"
+    done
+  fi
+  if (( ${#mpe[@]} )); then
+    [[ " ${mpe[*]} " == *" navigation "* ]] && python eval/plot_curves.py --runs "$root" --smooth 5 --envs navigation \
+      --metric distance --out "$out/navigation_distance"
+    python eval/mpe_table.py --runs "$root" --out "$out/mpe_table"
+  fi
+  python eval/cost.py --runs "$root" --out "$out/cost"
+}
+
 case ${1:-grid} in
-  grid|first_grid|tuning|fidelity_3m) "${1:-grid}" ;;
-  *) echo "usage: bash scripts/make_figures.sh [grid|first_grid|tuning|fidelity_3m]" >&2; exit 2 ;;
+  grid|first_grid|tuning|fidelity_3m|paper) "${1:-grid}" ;;
+  *) echo "usage: bash scripts/make_figures.sh [grid|first_grid|tuning|fidelity_3m|paper]" >&2; exit 2 ;;
 esac

@@ -14,7 +14,14 @@
 #               SchedNet's beta / 2 and / 10), into results/fidelity_3m/runs/;
 #   lambda      VBC+VDN with lambda x0, x0.5 and x2 of the scenario's default on 3m (x1: fidelity_3m's
 #               runs, 250k steps) and x0, x0.5, x1, x2 on 2s3z (500k steps: what one session's time
-#               allowed), 3 seeds, into results/lambda/runs_x*/, then each model calibrated.
+#               allowed), 3 seeds, into results/lambda/runs_x*/, then each model calibrated;
+#   paper [1|2] the paper's experiment (results/paper/README.md): the six maps at the paper's budgets,
+#               then navigation and predator-prey, all six methods, into results/paper/runs/; stage 1
+#               trains seeds 1-3, stage 2 seeds 4-5. As each map's runs finish, its VBC runs are
+#               calibrated and the final models of VBC, FC and SchedNet tested with messages lost.
+#               DRY_RUN=1 prints the plan instead: runs, env steps and hours per map at the speed
+#               measured here (results/paper/runs_speed_probe/, runs_budget_probe/ and the runs themselves);
+#               CALIBRATE_ARGS and ROBUSTNESS_ARGS add flags to calibrate.py and robustness.py.
 # The budgets are what the working sessions allowed (results/REPORT.md); RUN_DIR overrides the folder.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -25,8 +32,8 @@ case $variant in
     run_dir=${RUN_DIR:-results/history/first_grid/runs}
     auto_acquire_off="--env-kwargs='{\"auto_acquire\": false}'"
     auto_acquire_off_open="--env-kwargs='{\"auto_acquire\": false, \"terrain\": false}'" ;;
-  fidelity_3m|lambda) ;;
-  *) echo "usage: bash scripts/run_grid.sh [grid|first_grid|fidelity_3m|lambda]" >&2; exit 2 ;;
+  fidelity_3m|lambda|paper) ;;
+  *) echo "usage: bash scripts/run_grid.sh [grid|first_grid|fidelity_3m|lambda|paper [1|2]]" >&2; exit 2 ;;
 esac
 short="--eval-interval=10000 --epsilon-anneal-steps=50000"
 if [[ $variant == fidelity_3m ]]; then
@@ -56,6 +63,39 @@ if [[ $variant == lambda ]]; then
   for name in x0 x0.5 x1 x2; do
     python eval/calibrate.py --runs "${RUN_DIR:-results/lambda}/runs_$name" --envs 3m 2s3z \
       --out "${RUN_DIR:-results/lambda}/calibration_$name"
+  done
+  exit 0
+fi
+if [[ $variant == paper ]]; then
+  case ${2:-1} in
+    1) seeds="--first-seed 1 --seeds 3" ;;
+    2) seeds="--first-seed 4 --seeds 2" ;;
+    *) echo "usage: bash scripts/run_grid.sh paper [1|2] (stage 1: seeds 1-3, stage 2: seeds 4-5)" >&2; exit 2 ;;
+  esac
+  run_dir=${RUN_DIR:-results/paper/runs}
+  # The paper's budgets, the cheapest maps first (hours per map: results/paper/README.md).
+  maps=("MMM 2000000" "2s3z 4000000" "navigation" "predator_prey" "3s_vs_4z 10000000" "6h_vs_8z 10000000"
+        "6z_vs_24zerg 10000000" "3s5z 10000000")
+  for map_budget in "${maps[@]}"; do
+    read -r env steps <<< "$map_budget"
+    case $env in
+      # The paper gives no budget here; these are where learning shows on seed 1 (results/paper/README.md).
+      navigation) steps=${NAVIGATION_STEPS:-600000}; flags="--eval-interval=20000 --epsilon-anneal-steps=50000" ;;
+      predator_prey) steps=${PREDATOR_PREY_STEPS:-300000}; flags="--eval-interval=20000 --epsilon-anneal-steps=50000" ;;
+      *) flags="" ;;
+    esac
+    runner=(python eval/run_experiments.py --envs "$env" $seeds --total-timesteps "$steps" --run-dir "$run_dir"
+            --vbc-args="$flags")
+    if [[ -n ${DRY_RUN:-} ]]; then  # the plan: runs, env steps and hours at the speed measured here
+      "${runner[@]}" --dry-run --speed-from results/paper/runs_speed_probe results/paper/runs_budget_probe results/lambda/runs_x1 | grep -v -E '^  (new|resume|done) '
+      continue
+    fi
+    # A failed run does not stop the grid (the next invocation resumes it), but its map waits for it.
+    "${runner[@]}" || continue
+    python eval/calibrate.py --runs "$run_dir" --envs "$env" --schednet-fractions 2 10 ${CALIBRATE_ARGS:-} \
+      --out "$run_dir/../calibration_$env"
+    [[ -z $flags ]] || continue  # message loss is tested on the battles (win rates), not the particle worlds
+    python eval/robustness.py --runs "$run_dir" --envs "$env" ${ROBUSTNESS_ARGS:-} --out "$run_dir/../robustness_$env"
   done
   exit 0
 fi

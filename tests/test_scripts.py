@@ -46,3 +46,32 @@ def test_the_drivers_refuse_a_variant_they_do_not_know():
     for script in ("make_figures.sh", "run_grid.sh"):
         done = subprocess.run(["bash", os.path.join(SCRIPTS, script), "nonsense"], capture_output=True, text=True)
         assert done.returncode == 2 and "usage: bash scripts/" in done.stderr
+
+
+# What the paper's report draws from a map's runs: every method's figures and tables, Figure 3 of its
+# seed-1 models, the cost. (The particle worlds' table is tests/test_figures.py's.)
+PAPER_FILES = {"win_rate", "beta_curves", "aggregate", "beta_table", "claims", "calibration", "equal_beta", "pareto",
+               "robustness", "cost", "beta_episode_3m", "battle_3m"}
+SMALL = {"CALIBRATE_ARGS": "--delta1 0.1 1 --delta2 1e-3 1e-2 --validation-episodes 4 --test-episodes 4",
+         "ROBUSTNESS_ARGS": "--episodes 4"}
+
+
+def test_the_paper_report_is_drawn_from_the_maps_runs(tmp_path):
+    root = tmp_path / "runs"
+    for method in vbc.METHODS:
+        vbc.train(vbc.Args(env="3m", comm=method.comm, mixer=method.mixer, exp_name=method.name, total_timesteps=200,
+                           eval_interval=200, eval_episodes=4, test_episodes=4, num_envs=4, batch_size=4,
+                           train_every_episodes=2, run_dir=str(root), seed=1))
+    out = tmp_path / "paper"
+    environment = {**os.environ, "RUNS": str(root), "OUT": str(out), "MAPS": "3m", "OMP_NUM_THREADS": "1", **SMALL}
+    done = subprocess.run(["bash", os.path.join(SCRIPTS, "make_figures.sh"), "paper"], env=environment,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    made = {name.split(".")[0] for name in os.listdir(out)}
+    assert PAPER_FILES <= made, PAPER_FILES - made
+    assert all(os.path.getsize(out / name) > 0 for name in os.listdir(out))
+    # Each VBC run now holds its calibration and its message-loss results, for a clone without models.
+    for method in ("vbc_vdn", "vbc_qmix"):
+        run = subprocess.run(["python", os.path.join(REPO, "eval", "runs.py"), "--runs", str(root), "3m", method, "1"],
+                             capture_output=True, text=True).stdout.strip()
+        assert {"calibration.json", "robustness.json"} <= set(os.listdir(run))
