@@ -151,6 +151,8 @@ paper() {
     python eval/mpe_table.py --runs "$root" --out "$out/mpe_table"
   fi
   python eval/cost.py --runs "$root" --out "$out/cost"
+  # The report itself: its template's prose with the tables above in place (not for RUNS/OUT of your own).
+  [[ -n ${OUT:-} ]] || python eval/report.py --template results/paper/REPORT.in.md --out results/REPORT.md
 }
 
 case ${1:-grid} in

@@ -299,3 +299,15 @@ def test_pareto_writes_a_figure_per_map_and_refuses_mixed_battles(tmp_path, monk
         pareto.pareto(pareto.ParetoArgs(runs=(str(tmp_path / "runs"),), methods=("fc",)))
     with pytest.raises(ValueError, match="no calibrated run of vbc_vdn, vbc_qmix on 2s3z"):
         pareto.pareto(pareto.ParetoArgs(runs=(str(tmp_path / "runs"),), envs=("2s3z",)))
+
+
+def test_the_report_takes_its_tables_from_the_files_the_scripts_wrote(tmp_path):
+    from eval import report
+
+    (tmp_path / "paper").mkdir()
+    (tmp_path / "paper" / "table.md").write_text("| a | b |\n|---|---|\n| 1 | 2 |\n")
+    text = report.fill("# Report\n\nProse.\n<!-- include paper/table.md -->\nMore prose.", str(tmp_path))
+    assert text == ("# Report\n\nProse.\n<!-- from paper/table.md -->\n| a | b |\n|---|---|\n| 1 | 2 |\n"
+                    "<!-- end of paper/table.md -->\nMore prose.\n")
+    with pytest.raises(ValueError, match="line 2 includes 'paper/missing.md', which is not a file"):
+        report.fill("x\n<!-- include paper/missing.md -->", str(tmp_path))
