@@ -173,8 +173,9 @@ def calibrate(args: CalibrateArgs) -> list[dict]:
     if any(math.isnan(d) or math.isinf(d) for d in (*args.delta1, *args.delta2)) or not args.delta1 or not args.delta2:
         raise ValueError("--delta1 and --delta2 take one or more finite numbers (the grid adds both ends itself)")
     found = find_runs(args.runs)
+    # Final models only: a run still training (no final test yet) is calibrated once it has finished.
     runs = [r for r in found if r.method in args.methods and (not args.envs or r.env in args.envs)
-            and vbc.COMMS.get(r.args.get("comm"), vbc.COMMS["none"]).thresholds]
+            and vbc.COMMS.get(r.args.get("comm"), vbc.COMMS["none"]).thresholds and r.tested]
     if not runs:
         raise ValueError(f"no VBC runs of {', '.join(args.methods)} under {', '.join(args.runs)}"
                          + (f" on {', '.join(args.envs)}" if args.envs else ""))

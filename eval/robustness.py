@@ -141,7 +141,9 @@ def robustness(args: RobustnessArgs) -> tuple[list[dict], list[str]]:
     """One row per run with its figures at drop 0 and each ``--drop-probs``, playing (and caching in
     its robustness.json) what no file holds yet; and the runs left out (no model.pt, nothing cached)."""
     check(args)
-    runs = [r for r in find_runs(args.runs) if r.method in args.methods and (not args.envs or r.env in args.envs)]
+    # Final models only: a run still training (no final test yet) joins when it has finished.
+    runs = [r for r in find_runs(args.runs) if r.method in args.methods and (not args.envs or r.env in args.envs)
+            and r.tested]
     if not runs:
         raise ValueError(f"no runs of {', '.join(args.methods)} under {', '.join(args.runs)}"
                          + (f" on {', '.join(args.envs)}" if args.envs else ""))

@@ -311,3 +311,16 @@ def test_the_report_takes_its_tables_from_the_files_the_scripts_wrote(tmp_path):
                     "<!-- end of paper/table.md -->\nMore prose.\n")
     with pytest.raises(ValueError, match="line 2 includes 'paper/missing.md', which is not a file"):
         report.fill("x\n<!-- include paper/missing.md -->", str(tmp_path))
+
+
+def test_runs_still_training_wait_for_their_final_model(lossy_runs):
+    """A run without its final test is still training: neither calibrated nor played for message loss."""
+    from eval import calibrate
+    from tests.test_calibrate import GRID
+
+    unfinished = next(r for r in find_runs(str(lossy_runs)) if r.method == "vbc_vdn" and r.seed == 2)
+    os.remove(os.path.join(unfinished.path, "test.json"))
+    rows, _ = robustness.robustness(robustness.RobustnessArgs(runs=(str(lossy_runs),), drop_probs=(0.5,), episodes=4))
+    assert {(r["method"], r["seed"]) for r in rows} == {("vbc_vdn", 1), ("schednet", 1), ("schednet", 2)}
+    summary = calibrate.calibrate(calibrate.CalibrateArgs(runs=(str(lossy_runs),), **GRID))
+    assert {r["seed"] for r in summary} == {1} and not os.path.exists(os.path.join(unfinished.path, "calibration.json"))
