@@ -31,6 +31,7 @@ import textwrap
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import matplotlib
 
@@ -51,6 +52,7 @@ from eval.runs import (  # noqa: E402
     label,
     save_figure,
     scenario_of,
+    with_thresholds,
     write_rows,
 )
 
@@ -78,6 +80,9 @@ class AggregateArgs:
     """points of the learning curve, from 0 to the whole budget"""
     last: int = 5
     """evaluations averaged at the end of a run without a final test"""
+    thresholds: Literal["own", "calibrated"] = "own"
+    """VBC's final test at its own thresholds (args.json) or at those eval/calibrate.py's paper rule chose
+    (calibrated: from each run's calibration.json)"""
     out: str = "figures/aggregate"
     """output path without extension"""
 
@@ -169,7 +174,7 @@ def select(args: AggregateArgs) -> Selection:
     for name, low in (("reps", 100), ("points", 2), ("last", 1)):
         if getattr(args, name) < low:
             raise ValueError(f"--{name} must be >= {low}, got {getattr(args, name)}")
-    found = [r for r in find_runs(args.runs) if r.method in args.methods]
+    found = [r for r in with_thresholds(find_runs(args.runs), args.thresholds) if r.method in args.methods]
     maps = list(args.envs) or sorted({r.env for r in found if scenario_of(r.env) in envs.combat_names()})
     notes, kept = [], []
     for env in maps:

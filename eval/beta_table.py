@@ -14,13 +14,14 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import find_runs, label, scenario_of, summarize, write_table  # noqa: E402
+from eval.runs import find_runs, label, scenario_of, summarize, with_thresholds, write_table  # noqa: E402
 
 # The paper's Table 2 (beta at the end of training in StarCraft II), as fractions.
 PAPER_BETA: dict[str, dict[str, float]] = {
@@ -47,11 +48,14 @@ class TableArgs:
     """evaluations at the end of each run that are averaged where it has no final test"""
     envs: tuple[str, ...] = ()
     """columns (default: every env found)"""
+    thresholds: Literal["own", "calibrated"] = "own"
+    """VBC's final test at its own thresholds (args.json) or at those eval/calibrate.py's paper rule chose
+    (calibrated: from each run's calibration.json)"""
 
 
 def table(args: TableArgs) -> list[dict]:
     """One row per (env, method): the end-of-training mean, interval and seeds of win rate and beta."""
-    runs = [r for r in find_runs(args.runs) if not args.envs or r.env in args.envs]
+    runs = [r for r in with_thresholds(find_runs(args.runs), args.thresholds) if not args.envs or r.env in args.envs]
     if not runs:
         raise ValueError(f"no run folders found in {', '.join(args.runs)}")
     rows = summarize(runs, ("win_rate", "beta"), args.last, args.envs)

@@ -30,13 +30,14 @@ import math
 import os
 import sys
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import end_of_training, final_values, find_runs, group, label, write_table  # noqa: E402
+from eval.runs import end_of_training, final_values, find_runs, group, label, with_thresholds, write_table  # noqa: E402
 
 COMMUNICATING = ("vbc_vdn", "vbc_qmix", "fc", "schednet")
 SILENT = ("vdn", "qmix")
@@ -49,6 +50,9 @@ class ClaimsArgs:
 
     runs: tuple[str, ...] = ("runs",)
     """folders holding run folders"""
+    thresholds: Literal["own", "calibrated"] = "own"
+    """VBC's final test at its own thresholds (args.json) or at those eval/calibrate.py's paper rule chose
+    (calibrated: from each run's calibration.json)"""
     out: str = "figures/claims"
     """output path without extension (.md and .csv are written)"""
     last: int = 5
@@ -92,7 +96,7 @@ def claims(args: ClaimsArgs) -> list[dict]:
         raise ValueError(f"--last must be >= 1, got {args.last}")
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha must lie between 0 and 1, got {args.alpha}")
-    runs = [r for r in find_runs(args.runs) if not args.envs or r.env in args.envs]
+    runs = [r for r in with_thresholds(find_runs(args.runs), args.thresholds) if not args.envs or r.env in args.envs]
     if not runs:
         raise ValueError(f"no run folders found in {', '.join(args.runs)}")
     missing = [r.path for r in runs if args.metric not in r.metrics]

@@ -15,7 +15,7 @@ import json
 import math
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -195,6 +195,35 @@ def aligned(runs: list[Run], metric: str) -> tuple[np.ndarray, np.ndarray]:
     return steps, values
 
 
+# --thresholds of the tables: VBC as trained and evaluated (its args.json), or as eval/calibrate.py chose.
+THRESHOLDS = ("own", "calibrated")
+
+
+def calibrated(run: Run, rule: str = "paper") -> Run:
+    """The run with its final test at the thresholds eval/calibrate.py's ``rule`` chose on validation
+    battles (its calibration.json, played on the same held-out battles as test.json); a run without
+    such a calibration of its final model as it is. The paper's tables are of VBC at tuned thresholds."""
+    path = run.file("calibration.json")
+    if path is None or run.test is None:
+        return run
+    with open(path) as f:
+        calibration = json.load(f)
+    choice = calibration["choices"].get(rule)
+    if choice is None or calibration["validation"]["model_env_steps"] != run.env_steps:
+        return run
+    tested = replace(run)
+    tested.__dict__["test"] = {**run.test, **choice["test"], "delta1": choice["delta1"], "delta2": choice["delta2"],
+                               "thresholds": rule}  # what Run.test would have cached
+    return tested
+
+
+def with_thresholds(runs: list[Run], thresholds: str) -> list[Run]:
+    """``runs`` with each VBC run's final test at its own thresholds or at its calibrated ones."""
+    if thresholds not in THRESHOLDS:
+        raise ValueError(f"--thresholds must be one of {', '.join(THRESHOLDS)}, got {thresholds!r}")
+    return [calibrated(r) for r in runs] if thresholds == "calibrated" else runs
+
+
 def uses_final_test(run: Run, metric: str, up_to: float = math.inf) -> bool:
     """Whether ``final_value`` takes the run's final test: it has one (test.json) of ``metric`` at
     its last evaluation, and that is at or before ``up_to``."""
@@ -225,6 +254,9 @@ def end_of_training(runs: list[Run], last: int, metric: str = "win_rate", up_to:
     tested = sum(uses_final_test(r, metric, up_to) for r in runs)
     episodes = sorted({r.test["episodes"] for r in runs if uses_final_test(r, metric, up_to)})
     test = f"its final test ({'/'.join(map(str, episodes))} held-out battles)"
+    rules = sorted({r.test["thresholds"] for r in runs if uses_final_test(r, metric, up_to) and "thresholds" in r.test})
+    if rules:
+        test += f", VBC at the thresholds eval/calibrate.py's {'/'.join(rules)} rule chose"
     if tested == len(runs):
         return test
     if tested == 0:

@@ -131,10 +131,13 @@ paper() {
     curves=(python eval/plot_curves.py --runs "$root" --smooth 5 --envs "${combat[@]}")
     "${curves[@]}" --out "$out/win_rate"  # Figure 2: per map
     "${curves[@]}" --metric beta --out "$out/beta_curves"
-    python eval/aggregate.py --runs "$root" --envs "${combat[@]}" --out "$out/aggregate"  # Figure 2: over maps
-    python eval/beta_table.py --runs "$root" --envs "${combat[@]}" --out "$out/beta_table"  # Table 2
-    python eval/claims.py --runs "$root" --envs "${combat[@]}" --out "$out/claims"
+    # The calibration first: the tables take VBC at the thresholds it chose, as the paper tuned its own per map.
     python eval/calibrate.py --runs "$root" --envs "${combat[@]}" "${calibration[@]}" --out "$out/calibration"
+    calibrated=(--runs "$root" --envs "${combat[@]}" --thresholds calibrated)
+    python eval/aggregate.py "${calibrated[@]}" --out "$out/aggregate"  # Figure 2: over maps
+    python eval/beta_table.py "${calibrated[@]}" --out "$out/beta_table"  # Table 2
+    python eval/beta_table.py --runs "$root" --envs "${combat[@]}" --out "$out/beta_table_fixed"  # DEFAULTS' thresholds
+    python eval/claims.py "${calibrated[@]}" --out "$out/claims"
     python eval/equal_beta.py --runs "$root" --envs "${combat[@]}" --out "$out/equal_beta"
     python eval/pareto.py --runs "$root" --envs "${combat[@]}" --out "$out/pareto"
     python eval/robustness.py --runs "$root" --envs "${combat[@]}" ${ROBUSTNESS_ARGS:-} --out "$out/robustness"

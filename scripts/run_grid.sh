@@ -80,8 +80,8 @@ if [[ $variant == paper ]]; then
     read -r env steps <<< "$map_budget"
     case $env in
       # The paper gives no budget here; these are where learning shows on seed 1 (results/paper/README.md).
-      navigation) steps=${NAVIGATION_STEPS:-600000}; flags="--eval-interval=20000 --epsilon-anneal-steps=50000" ;;
-      predator_prey) steps=${PREDATOR_PREY_STEPS:-300000}; flags="--eval-interval=20000 --epsilon-anneal-steps=50000" ;;
+      navigation|predator_prey)
+        steps=${MPE_STEPS:-200000}; flags="--eval-interval=20000 --epsilon-anneal-steps=50000 --train-every-episodes=1" ;;
       *) flags="" ;;
     esac
     runner=(python eval/run_experiments.py --envs "$env" $seeds --total-timesteps "$steps" --run-dir "$run_dir"

@@ -131,3 +131,22 @@ def test_runs_without_their_model_are_summarized_from_their_calibration(runs, tm
                                                                                         **GRID))
     with pytest.raises(ValueError, match="has no model.pt and its calibration.json does not hold what was asked"):
         calibrate.calibrate(dataclasses.replace(asked, validation_episodes=4))
+
+
+def test_the_tables_take_vbc_at_its_calibrated_thresholds_when_asked(runs):
+    from eval import beta_table, claims
+
+    calibrate.calibrate(calibrate.CalibrateArgs(runs=(runs,), **GRID))
+    chosen = [json.load(open(os.path.join(r.path, "calibration.json")))["choices"]["paper"]["test"]
+              for r in find_runs(runs) if r.method == "vbc_vdn"]
+    own = [r.test for r in find_runs(runs) if r.method == "vbc_vdn"]
+    for thresholds, tests in (("own", own), ("calibrated", chosen)):
+        rows = beta_table.table(beta_table.TableArgs(runs=(runs,), thresholds=thresholds))
+        vbc_row = next(r for r in rows if r["method"] == "vbc_vdn")
+        assert vbc_row["win_rate"] == pytest.approx(sum(t["win_rate"] for t in tests) / 2)
+        assert vbc_row["beta"] == pytest.approx(sum(t["beta"] for t in tests) / 2)
+        schednet = next(r for r in rows if r["method"] == "schednet")  # SchedNet has no thresholds: the same
+        assert schednet["beta"] == pytest.approx(sum(r.test["beta"] for r in find_runs(runs) if r.method == "schednet") / 2)
+    assert "calibrate.py's paper rule chose" in beta_table.markdown(rows)
+    claimed = claims.claims(claims.ClaimsArgs(runs=(runs,), thresholds="calibrated"))
+    assert "calibrate.py's paper rule chose" in claimed[0]["source"]
