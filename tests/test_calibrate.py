@@ -146,7 +146,8 @@ def test_the_tables_take_vbc_at_its_calibrated_thresholds_when_asked(runs):
         assert vbc_row["win_rate"] == pytest.approx(sum(t["win_rate"] for t in tests) / 2)
         assert vbc_row["beta"] == pytest.approx(sum(t["beta"] for t in tests) / 2)
         schednet = next(r for r in rows if r["method"] == "schednet")  # SchedNet has no thresholds: the same
-        assert schednet["beta"] == pytest.approx(sum(r.test["beta"] for r in find_runs(runs) if r.method == "schednet") / 2)
+        schednet_tests = [r.test for r in find_runs(runs) if r.method == "schednet"]
+        assert schednet["beta"] == pytest.approx(sum(t["beta"] for t in schednet_tests) / 2)
     assert "calibrate.py's paper rule chose" in beta_table.markdown(rows)
     claimed = claims.claims(claims.ClaimsArgs(runs=(runs,), thresholds="calibrated"))
     assert "calibrate.py's paper rule chose" in claimed[0]["source"]
