@@ -30,7 +30,7 @@ import sys
 import textwrap
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import matplotlib
@@ -164,6 +164,7 @@ class Selection:
     seeds: int
     budgets: dict[str, int]
     notes: list[str]
+    methods: tuple[str, ...]  # those of --methods that have runs
 
 
 def select(args: AggregateArgs) -> Selection:
@@ -177,6 +178,11 @@ def select(args: AggregateArgs) -> Selection:
     found = [r for r in with_thresholds(find_runs(args.runs), args.thresholds) if r.method in args.methods]
     maps = list(args.envs) or sorted({r.env for r in found if scenario_of(r.env) in envs.combat_names()})
     notes, kept = [], []
+    # A grid part-way: a method with no run on these maps yet is left out rather than every map with it.
+    absent = [m for m in args.methods if not any(r.method == m and r.env in maps for r in found)]
+    if absent and len(absent) < len(args.methods):
+        notes.append(f"no runs yet of {', '.join(label(m) for m in absent)}: left out")
+        args = replace(args, methods=tuple(m for m in args.methods if m not in absent))
     for env in maps:
         missing = [m for m in args.methods if not any(r.env == env and r.method == m for r in found)]
         if missing:
@@ -194,7 +200,7 @@ def select(args: AggregateArgs) -> Selection:
                          f"(seeds {', '.join(str(r.seed) for r in rs[:seeds])})")
     by = {k: rs[:seeds] for k, rs in by.items()}  # find_runs sorts each method's runs by seed
     budgets = {env: min(r.env_steps for m in args.methods for r in by[env, m]) for env in kept}
-    return Selection(kept, by, seeds, budgets, notes)
+    return Selection(kept, by, seeds, budgets, notes, args.methods)
 
 
 def final_scores(sel: Selection, method: str, last: int) -> np.ndarray:
@@ -213,6 +219,7 @@ def curve_scores(sel: Selection, method: str, fractions: np.ndarray) -> np.ndarr
 def aggregate(args: AggregateArgs) -> dict:
     """The selection, the score rows (IQM, mean, median), the curve rows and the improvement rows."""
     sel = select(args)
+    args = replace(args, methods=sel.methods)
     scores = {m: final_scores(sel, m, args.last) for m in args.methods}
     score_rows = []
     for m in args.methods:
@@ -246,7 +253,7 @@ def interval(row: dict, name: str) -> str:
 def markdown(result: dict, args: AggregateArgs) -> str:
     sel = result["selection"]
     maps = ", ".join(f"{env} ({sel.budgets[env]:,} steps)" for env in sel.maps)
-    sources = "; ".join(dict.fromkeys(end_of_training([r for m in args.methods for r in sel.runs[env, m]], args.last,
+    sources = "; ".join(dict.fromkeys(end_of_training([r for m in sel.methods for r in sel.runs[env, m]], args.last,
                                                       "win_rate", sel.budgets[env]) for env in sel.maps))
     lines = [f"**Over {len(sel.maps)} maps** ({maps}), {sel.seeds} seeds per map and method; each run: {sources}. "
              f"Point estimates with 95% stratified-bootstrap intervals ({args.reps:,} resamples, seed {args.seed}).",

@@ -17,7 +17,8 @@ validation figures alone:
   (lowest beta among equals), for a communication budget no fixed threshold offers.
 
 ``--schednet-fractions 2 10`` adds the budgets beta_S / 2 and beta_S / 10 per env, beta_S the mean
-final-test beta of the SchedNet runs under ``--runs``: VBC at a half and a tenth of SchedNet's talk.
+final-test beta of the SchedNet runs under ``--runs``: VBC at a half and a tenth of SchedNet's talk
+(on an env with no finished SchedNet run yet, those budgets wait).
 Only then are the chosen settings played on the ``--test-episodes`` test battles (``vbc.TEST_SEED``,
 those of every run's final test). Each run folder gets ``calibration.csv`` (the validation grid) and
 ``calibration.json`` (the grid, and each rule's choice with its validation and test figures); a
@@ -122,8 +123,10 @@ def budgets(runs: list[Run], found: list[Run], args: CalibrateArgs) -> dict[str,
         rules = {f"budget {b:g}": b for b in args.beta_budget}
         if args.schednet_fractions:
             tested = [r.test for r in found if r.env == env and r.method == "schednet" and r.test]
-            if not tested:
-                raise ValueError(f"--schednet-fractions needs SchedNet runs with a final test (test.json) on {env}")
+            if not tested:  # a grid part-way: the other rules go ahead, these wait for SchedNet's runs
+                print(f"no SchedNet run on {env} has its final test yet: its --schednet-fractions budgets wait")
+                result[env] = rules
+                continue
             beta_s = float(np.mean([t["beta"] for t in tested]))
             rules.update({f"schednet / {f:g}": beta_s / f for f in args.schednet_fractions})
         result[env] = rules

@@ -137,18 +137,25 @@ def main() -> None:
     args = tyro.cli(EqualBetaArgs)
     runs = find_runs(args.runs)
     envs = args.envs or sorted({r.env for r in runs if r.method == "schednet" and r.test})
-    rows = []
+    rows, waiting = [], []
     for env in envs:
+        # A grid part-way: an env whose SchedNet or calibrated VBC runs have not finished yet waits.
         if not any(r.env == env and r.method == "schednet" and r.test for r in runs):
-            raise SystemExit(f"error: no SchedNet run with a final test (test.json) on {env} under "
-                             f"{', '.join(args.runs)}")
-        if not any(r.env == env and r.method in VBC_METHODS and calibration(r) for r in runs):
-            raise SystemExit(f"error: no calibrated VBC run on {env}: run eval/calibrate.py --runs ... "
-                             "--schednet-fractions 2 10 first")
+            waiting.append(f"{env} (no SchedNet run with a final test yet)")
+            continue
+        if not any(r.env == env and r.method in VBC_METHODS and any(rule.startswith("schednet / ") for rule in
+                                                                     (calibration(r) or {}).get("choices", {}))
+                   for r in runs):
+            waiting.append(f"{env} (no VBC run calibrated at SchedNet's beta: eval/calibrate.py --runs ... "
+                           "--schednet-fractions 2 10)")
+            continue
         rows += table_rows(runs, env)
         plot(runs, env, f"{args.out}_{env}")
-    write_table(markdown(rows), rows, args.out)
-    print(markdown(rows))
+    text = markdown(rows) if rows else "No map can be compared yet."
+    if waiting:
+        text += f"\n\nLeft out: {'; '.join(waiting)}.\n"
+    write_table(text, rows, args.out)
+    print(text)
     print(f"wrote {args.out}.csv, {args.out}.md and {args.out}_<env>.png/.svg")
 
 

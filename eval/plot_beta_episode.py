@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
+from typing import Literal
 
 import matplotlib
 
@@ -27,7 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs  # noqa: E402
 import vbc  # noqa: E402
-from eval.runs import label, mean_ci, save_figure, write_rows  # noqa: E402
+from eval.runs import label, load_learner, mean_ci, save_figure, write_rows  # noqa: E402
 from wrappers.comm_counter import CommCounter  # noqa: E402
 
 
@@ -45,11 +46,13 @@ class BetaEpisodeArgs:
     """seed of the test battles"""
     min_episodes: int = 5
     """draw a step only while at least this many episodes are still running (the tail is noisy)"""
+    thresholds: Literal["own", "calibrated"] = "own"
+    """VBC at its run's own thresholds or at those eval/calibrate.py's paper rule chose (calibration.json)"""
 
 
-def communication_by_step(path: str, episodes: int, seed: int) -> tuple[np.ndarray, vbc.Args]:
+def communication_by_step(path: str, episodes: int, seed: int, thresholds: str = "own") -> tuple[np.ndarray, vbc.Args]:
     """g_t / R for each test episode (rows) and step (columns; NaN after the episode ended)."""
-    learner, run_args = vbc.load_learner(path)
+    learner, run_args = load_learner(path, thresholds)
     kwargs = vbc.parse_env_kwargs(run_args.env_kwargs)
     env = CommCounter(vbc.make_env(run_args.env, episodes, seed, kwargs), seed=seed)
     pairs_possible = env.n_agents * (env.n_agents - 1)
@@ -68,7 +71,7 @@ def curves(args: BetaEpisodeArgs) -> list[dict]:
         raise ValueError(f"--episodes must be >= 2 (the band needs two), got {args.episodes}")
     rows = []
     for path in args.models:
-        fractions, run_args = communication_by_step(path, args.episodes, args.seed)
+        fractions, run_args = communication_by_step(path, args.episodes, args.seed, args.thresholds)
         for t in range(fractions.shape[1]):
             running = fractions[:, t][~np.isnan(fractions[:, t])]
             if len(running) < args.min_episodes:

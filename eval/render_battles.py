@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import tyro
@@ -25,7 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 import vbc  # noqa: E402
 from envs.combat import CombatEnv  # noqa: E402
-from eval.runs import label  # noqa: E402
+from eval.runs import label, load_learner  # noqa: E402
 from wrappers.comm_counter import CommCounter  # noqa: E402
 
 
@@ -45,13 +46,15 @@ class RenderArgs:
     """GIF frames per second (an agent step is 0.357 s of Faster time, 0.5 s under SMAClite's clock)"""
     crop: bool = True
     """cut the frames to the part of the map the battle used (plus a margin), like the paper's close-ups"""
+    thresholds: Literal["own", "calibrated"] = "own"
+    """VBC at its run's own thresholds or at those eval/calibrate.py's paper rule chose (calibration.json)"""
 
 
-def play_battle(path: str, seed: int,
-                crop: bool = True) -> tuple[list[np.ndarray], list[int], dict[str, float], vbc.Learner]:
+def play_battle(path: str, seed: int, crop: bool = True,
+                thresholds: str = "own") -> tuple[list[np.ndarray], list[int], dict[str, float], vbc.Learner]:
     """The frames of one test battle, the talking pairs g_t of each step, the battle's result and
     the model."""
-    learner, run_args = vbc.load_learner(path)
+    learner, run_args = load_learner(path, thresholds)
     scenario = envs.canonical_name(run_args.env)
     if scenario in envs.OTHER_ENVS or ":" in scenario:
         raise ValueError(f"{path!r} was trained on {scenario!r}; only combat scenarios can be rendered "
@@ -111,7 +114,7 @@ def strip(frames: list[np.ndarray], talking: list[int], panels: int, n_agents: i
 def render(args: RenderArgs) -> dict[str, float]:
     if args.panels < 1 or args.fps < 1:
         raise ValueError("--panels and --fps must be >= 1")
-    frames, talking, result, learner = play_battle(args.model, args.seed, args.crop)
+    frames, talking, result, learner = play_battle(args.model, args.seed, args.crop, args.thresholds)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     images = [Image.fromarray(f) for f in frames]
     images[0].save(args.out + ".gif", save_all=True, append_images=images[1:], duration=1000 // args.fps, loop=0)

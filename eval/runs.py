@@ -224,6 +224,23 @@ def with_thresholds(runs: list[Run], thresholds: str) -> list[Run]:
     return [calibrated(r) for r in runs] if thresholds == "calibrated" else runs
 
 
+def load_learner(path: str, thresholds: str = "own", rule: str = "paper") -> tuple[vbc.Learner, vbc.Args]:
+    """``vbc.load_learner``, a VBC model playing at its own thresholds or at those eval/calibrate.py's
+    ``rule`` chose for its run (the calibration.json beside the model)."""
+    learner, run_args = vbc.load_learner(path)
+    if thresholds not in THRESHOLDS:
+        raise ValueError(f"--thresholds must be one of {', '.join(THRESHOLDS)}, got {thresholds!r}")
+    if thresholds == "own" or not vbc.COMMS[run_args.comm].thresholds:
+        return learner, run_args
+    calibration = os.path.join(os.path.dirname(os.path.abspath(path)), "calibration.json")
+    if not os.path.isfile(calibration):
+        raise ValueError(f"no calibration.json beside {path!r}: run eval/calibrate.py on its runs first")
+    with open(calibration) as f:
+        choice = json.load(f)["choices"][rule]
+    learner.args = run_args = replace(run_args, delta1=choice["delta1"], delta2=choice["delta2"])
+    return learner, run_args
+
+
 def uses_final_test(run: Run, metric: str, up_to: float = math.inf) -> bool:
     """Whether ``final_value`` takes the run's final test: it has one (test.json) of ``metric`` at
     its last evaluation, and that is at or before ``up_to``."""

@@ -141,11 +141,14 @@ paper() {
     python eval/equal_beta.py --runs "$root" --envs "${combat[@]}" --out "$out/equal_beta"
     python eval/pareto.py --runs "$root" --envs "${combat[@]}" --out "$out/pareto"
     python eval/robustness.py --runs "$root" --envs "${combat[@]}" ${ROBUSTNESS_ARGS:-} --out "$out/robustness"
-    for env in "${combat[@]:0:2}"; do  # Figure 3: seed 1's models of the first two maps
-      vdn=$(python eval/runs.py --runs "$root" "$env" vbc_vdn 1)/model.pt
-      qmix=$(python eval/runs.py --runs "$root" "$env" vbc_qmix 1)/model.pt
-      python eval/plot_beta_episode.py --models "$vdn" "$qmix" --out "$out/beta_episode_$env"
-      python eval/render_battles.py --model "$vdn" --out "$out/battle_$env"
+    for env in "${combat[@]:0:2}"; do  # Figure 3: seed 1's models of the first two maps, those trained so far
+      models=()
+      for method in vbc_vdn vbc_qmix; do
+        run=$(python eval/runs.py --runs "$root" "$env" "$method" 1 2> /dev/null) && models+=("$run/model.pt")
+      done
+      (( ${#models[@]} )) || continue
+      python eval/plot_beta_episode.py --models "${models[@]}" --thresholds calibrated --out "$out/beta_episode_$env"
+      python eval/render_battles.py --model "${models[0]}" --thresholds calibrated --out "$out/battle_$env"
     done
   fi
   if (( ${#mpe[@]} )); then

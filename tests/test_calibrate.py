@@ -151,3 +151,17 @@ def test_the_tables_take_vbc_at_its_calibrated_thresholds_when_asked(runs):
     assert "calibrate.py's paper rule chose" in beta_table.markdown(rows)
     claimed = claims.claims(claims.ClaimsArgs(runs=(runs,), thresholds="calibrated"))
     assert "calibrate.py's paper rule chose" in claimed[0]["source"]
+
+
+def test_single_model_figures_play_vbc_at_its_calibrated_thresholds(runs):
+    from eval.runs import load_learner
+
+    calibrate.calibrate(calibrate.CalibrateArgs(runs=(runs,), **GRID))
+    run = next(r for r in find_runs(runs) if r.method == "vbc_vdn")
+    choice = json.load(open(os.path.join(run.path, "calibration.json")))["choices"]["paper"]
+    learner, run_args = load_learner(run.file("model.pt"), "calibrated")
+    assert (learner.args.delta1, learner.args.delta2) == (run_args.delta1, run_args.delta2) == \
+        (choice["delta1"], choice["delta2"])
+    assert load_learner(run.file("model.pt"))[1].delta1 == run.args["delta1"]  # its own, by default
+    schednet = next(r for r in find_runs(runs) if r.method == "schednet")
+    assert load_learner(schednet.file("model.pt"), "calibrated")[1].comm == "schednet"  # nothing to calibrate
