@@ -14,7 +14,6 @@ its final-test win rate is compared with SchedNet's (Welch's t-test over seeds).
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 from dataclasses import dataclass
@@ -47,14 +46,6 @@ class EqualBetaArgs:
     """output path without extension"""
 
 
-def calibration(run: Run) -> dict | None:
-    path = run.file("calibration.json")
-    if path is None:
-        return None
-    with open(path) as f:
-        return json.load(f)
-
-
 def mean_se(values: list[float]) -> tuple[float, float]:
     """Mean over seeds and its standard error (0 for one seed)."""
     values = np.asarray(values, float)
@@ -79,7 +70,7 @@ def table_rows(runs: list[Run], env: str) -> list[dict]:
     schednet_win = [t["win_rate"] for t in schednet]
     rows = [summary_row(env, "schednet", f"k = {runs_k(runs, env)}", schednet, schednet_win)]
     for method in VBC_METHODS:
-        choices = [c["choices"] for r in runs if r.env == env and r.method == method and (c := calibration(r))]
+        choices = [c["choices"] for r in runs if r.env == env and r.method == method and (c := r.calibration)]
         rules = sorted({rule for c in choices for rule in c if rule.startswith("schednet / ")},
                        key=lambda rule: float(rule.split("/")[1]))
         for rule in rules:
@@ -114,7 +105,7 @@ def plot(runs: list[Run], env: str, out: str) -> None:
             ax.scatter([t["beta"] for t in tests], [t["win_rate"] for t in tests], s=30, color=f"C{i}",
                        label=f"{label(method)} (final test)", zorder=3)
         if method in VBC_METHODS:
-            grids = [c["grid"] for r in runs if r.env == env and r.method == method and (c := calibration(r))]
+            grids = [c["grid"] for r in runs if r.env == env and r.method == method and (c := r.calibration)]
             if grids and all(len(g) == len(grids[0]) for g in grids):
                 beta = np.mean([[row["beta"] for row in g] for g in grids], axis=0)
                 win = np.mean([[row["win_rate"] for row in g] for g in grids], axis=0)
@@ -144,7 +135,7 @@ def main() -> None:
             waiting.append(f"{env} (no SchedNet run with a final test yet)")
             continue
         if not any(r.env == env and r.method in VBC_METHODS and any(rule.startswith("schednet / ") for rule in
-                                                                     (calibration(r) or {}).get("choices", {}))
+                                                                     (r.calibration or {}).get("choices", {}))
                    for r in runs):
             waiting.append(f"{env} (no VBC run calibrated at SchedNet's beta: eval/calibrate.py --runs ... "
                            "--schednet-fractions 2 10)")

@@ -14,7 +14,6 @@ delta2, seeds, the means and their standard errors over seeds, pareto) and ``<ou
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -30,7 +29,7 @@ import tyro  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import METHODS, Run, find_runs, label, save_figure, write_rows  # noqa: E402
+from eval.runs import METHODS, find_runs, label, save_figure, write_rows  # noqa: E402
 from eval.tradeoff import pareto_front  # noqa: E402
 
 VBC_METHODS = ("vbc_vdn", "vbc_qmix")
@@ -49,14 +48,6 @@ class ParetoArgs:
     """VBC methods to draw"""
     out: str = "figures/pareto"
     """output path without extension (.csv, and _<env>.png/.svg per env)"""
-
-
-def calibration(run: Run) -> dict | None:
-    path = run.file("calibration.json")
-    if path is None:
-        return None
-    with open(path) as f:
-        return json.load(f)
 
 
 def pooled_grid(grids: list[list[dict]]) -> list[dict]:
@@ -86,7 +77,7 @@ def pareto(args: ParetoArgs) -> list[dict]:
     if unknown or not args.methods:
         raise ValueError(f"--methods takes VBC methods: {', '.join(VBC_METHODS)}; got {', '.join(unknown) or 'none'}")
     runs = [r for r in find_runs(args.runs) if r.method in args.methods and (not args.envs or r.env in args.envs)]
-    calibrated = [(r, c) for r in runs if (c := calibration(r)) is not None]
+    calibrated = [(r, c) for r in runs if (c := r.calibration) is not None]
     envs = list(args.envs) or list(dict.fromkeys(r.env for r, _ in calibrated))
     if not calibrated or any(all(r.env != env for r, _ in calibrated) for env in envs):
         missing = [env for env in envs if all(r.env != env for r, _ in calibrated)] or ["any env"]

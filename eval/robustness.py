@@ -84,7 +84,7 @@ def setting_of(run: Run) -> Setting:
     model, else the run's own; no thresholds for the other methods."""
     if not vbc.COMMS[run.args["comm"]].thresholds:
         return Setting(None, None, "-")
-    calibration = read_json(run.file("calibration.json"))
+    calibration = run.calibration
     if calibration is not None and "paper" in calibration["choices"]:
         steps = calibration["validation"]["model_env_steps"]
         if steps != run.env_steps:
@@ -104,7 +104,7 @@ def final_test(run: Run, setting: Setting, episodes: int, seed: int) -> dict | N
     """The figures of drop 0 already played on these battles at this setting: the calibrated
     choice's test, or test.json (of a run trained at its own thresholds); None where they are not."""
     if setting.source == CALIBRATED:
-        test = read_json(run.file("calibration.json"))["choices"]["paper"]["test"]
+        test = run.calibration["choices"]["paper"]["test"]
     else:
         test = run.test
         if test is None or test["env_steps"] != run.env_steps:

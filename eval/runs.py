@@ -61,6 +61,15 @@ class Run:
         return not episodes or vbc.has_final_test(self.path, self.env_steps, episodes)
 
     @functools.cached_property
+    def calibration(self) -> dict | None:
+        """eval/calibrate.py's results for the run (calibration.json, read once), or None."""
+        path = self.file("calibration.json")
+        if path is None:
+            return None
+        with open(path) as f:
+            return json.load(f)
+
+    @functools.cached_property
     def test(self) -> dict | None:
         """The final test's figures (test.json, read once), or None."""
         path = self.file("test.json")
@@ -203,11 +212,9 @@ def calibrated(run: Run, rule: str = "paper") -> Run:
     """The run with its final test at the thresholds eval/calibrate.py's ``rule`` chose on validation
     battles (its calibration.json, played on the same held-out battles as test.json); a run without
     such a calibration of its final model as it is. The paper's tables are of VBC at tuned thresholds."""
-    path = run.file("calibration.json")
-    if path is None or run.test is None:
+    calibration = run.calibration
+    if calibration is None or run.test is None:
         return run
-    with open(path) as f:
-        calibration = json.load(f)
     choice = calibration["choices"].get(rule)
     if choice is None or calibration["validation"]["model_env_steps"] != run.env_steps:
         return run

@@ -209,11 +209,13 @@ def test_aggregate_writes_its_tables_and_figures(map_grid, tmp_path, monkeypatch
     assert len(list(csv.DictReader(open(out + "_scores.csv")))) == len(METHODS)
 
 
-def test_bad_aggregate_requests_are_clear_errors(map_grid):
+def test_bad_aggregate_requests_are_clear_errors_and_a_part_grid_aggregates(map_grid):
     with pytest.raises(ValueError, match="--methods takes vbc_vdn, vbc_qmix, fc, vdn, qmix, schednet; got dqn"):
         aggregate.aggregate(aggregate.AggregateArgs(runs=(str(map_grid),), methods=("dqn",)))
-    with pytest.raises(ValueError, match="no map under .* has runs of every method.*MMM left out"):
-        aggregate.aggregate(aggregate.AggregateArgs(runs=(str(map_grid),), envs=("MMM",)))
+    # A grid part-way (MMM has only VBC+VDN's run so far): the methods without runs wait, not the map.
+    only = aggregate.aggregate(aggregate.AggregateArgs(runs=(str(map_grid),), envs=("MMM",), reps=100))["selection"]
+    assert only.maps == ["MMM"] and only.methods == ("vbc_vdn",)
+    assert only.notes == ["no runs yet of VBC+QMIX, FC, VDN, QMIX, SchedNet: left out"]
     with pytest.raises(ValueError, match="--reps must be >= 100"):
         aggregate.aggregate(aggregate.AggregateArgs(runs=(str(map_grid),), reps=10))
 
