@@ -93,9 +93,9 @@ if [[ $variant == paper ]]; then
     # A failed run does not stop the grid (the next invocation resumes it), but its map waits for it.
     "${runner[@]}" || continue
     python eval/calibrate.py --runs "$run_dir" --envs "$env" --schednet-fractions 2 10 ${CALIBRATE_ARGS:-} \
-      --out "$run_dir/../calibration_$env"
+      --out "$run_dir/logs/calibration_$env"  # the report's tables are make_figures.sh paper's
     [[ -z $flags ]] || continue  # message loss is tested on the battles (win rates), not the particle worlds
-    python eval/robustness.py --runs "$run_dir" --envs "$env" ${ROBUSTNESS_ARGS:-} --out "$run_dir/../robustness_$env"
+    python eval/robustness.py --runs "$run_dir" --envs "$env" ${ROBUSTNESS_ARGS:-} --out "$run_dir/logs/robustness_$env"
   done
   exit 0
 fi
