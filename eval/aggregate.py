@@ -242,7 +242,8 @@ def aggregate(args: AggregateArgs) -> dict:
             point, interval = interval_estimates((scores[x], scores[y]), improvement, args.reps, args.seed)
             low, high = float(interval[0, 0]), float(interval[1, 0])
             improvement_rows.append({"x": x, "y": y, "probability": float(point[0]), "low": low, "high": high,
-                                     "verdict": verdict(low, high), "maps": len(sel.maps), "seeds": sel.seeds})
+                                     "verdict": verdict(low, high) if sel.seeds >= 2 else "untested: one seed",
+                                     "maps": len(sel.maps), "seeds": sel.seeds})  # one run a side resamples to itself
     return {"selection": sel, "scores": score_rows, "curve": curve_rows, "improvement": improvement_rows}
 
 

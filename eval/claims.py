@@ -20,7 +20,8 @@ alpha, "leans against" where it has the other sign and p does not reach alpha, a
 it has the other sign and p does. Matching FC (claim 3) cannot be shown by such a test, so it
 holds unless VBC wins significantly less than FC; its beta column says at what cost. The beta
 claim holds where the ratio is at least 2. A scenario whose runs allow no comparison (one side
-missing, as while a grid is under way) gets one row with the verdict "untestable". Writes
+missing, as while a grid is under way) gets one row with the verdict "untestable", and a
+comparison with one seed on a side the verdict "untested: one seed". Writes
 ``<out>.md`` and ``<out>.csv``.
 """
 
@@ -65,6 +66,9 @@ class ClaimsArgs:
     """significance level of the tests"""
 
 
+UNTESTED = "untested: one seed"
+
+
 def welch_p(a: np.ndarray, b: np.ndarray) -> float:
     """Two-sided p-value of Welch's t-test; nan with fewer than two values a side or no spread."""
     from scipy import stats
@@ -85,9 +89,11 @@ def verdict(difference: float, p: float, alpha: float) -> str:
 def compare(env: str, claim: str, name_a: str, a: np.ndarray, name_b: str, b: np.ndarray, alpha: float) -> dict:
     difference = float(a.mean() - b.mean())
     p = welch_p(a, b)
+    # One seed a side is no test at all (a grid part-way): no verdict, not even a lean.
+    tested = verdict(difference, p, alpha) if min(len(a), len(b)) >= 2 else UNTESTED
     return {"env": env, "claim": claim, "a": name_a, "b": name_b, "a_mean": float(a.mean()),
             "b_mean": float(b.mean()), "difference": difference, "p": p, "seeds_a": len(a), "seeds_b": len(b),
-            "verdict": verdict(difference, p, alpha)}
+            "verdict": tested}
 
 
 def claims(args: ClaimsArgs) -> list[dict]:
@@ -124,7 +130,8 @@ def claims(args: ClaimsArgs) -> list[dict]:
         for a in VBC:
             if a in ends and "fc" in ends:
                 row = compare(env, "3 VBC matches FC", a, ends[a], "fc", ends["fc"], args.alpha)
-                row["verdict"] = "fails" if row["verdict"] == "fails" else "holds"  # only a significant shortfall
+                if row["verdict"] != UNTESTED:  # only a significant shortfall fails
+                    row["verdict"] = "fails" if row["verdict"] == "fails" else "holds"
                 row["beta_a"], row["beta_b"] = float(betas[a].mean()), float(betas["fc"].mean())
                 env_rows.append(row)
         for a in VBC:

@@ -212,15 +212,19 @@ def calibrated(run: Run, rule: str = "paper") -> Run:
     """The run with its final test at the thresholds eval/calibrate.py's ``rule`` chose on validation
     battles (its calibration.json, played on the same held-out battles as test.json); a run without
     such a calibration of its final model as it is. The paper's tables are of VBC at tuned thresholds."""
-    calibration = run.calibration
-    if calibration is None or run.test is None:
-        return run
-    choice = calibration["choices"].get(rule)
-    if choice is None or calibration["validation"]["model_env_steps"] != run.env_steps:
+    if run.test is None:
         return run
     tested = replace(run)
+    if not vbc.COMMS.get(run.args.get("comm"), vbc.COMMS["none"]).thresholds:
+        # No thresholds to choose: the same test, marked so that a table's caption reads alike for every method.
+        tested.__dict__["test"] = {**run.test, "thresholds": rule}  # what Run.test would have cached
+        return tested
+    calibration = run.calibration
+    choice = None if calibration is None else calibration["choices"].get(rule)
+    if choice is None or calibration["validation"]["model_env_steps"] != run.env_steps:
+        return run
     tested.__dict__["test"] = {**run.test, **choice["test"], "delta1": choice["delta1"], "delta2": choice["delta2"],
-                               "thresholds": rule}  # what Run.test would have cached
+                               "thresholds": rule}
     return tested
 
 

@@ -308,7 +308,9 @@ def test_a_scenario_with_one_side_only_is_named_untestable_not_left_blank(claim_
 def test_claim_verdicts_by_sign_and_significance():
     assert claims.verdict(0.1, 0.01, 0.05) == "holds"
     assert claims.verdict(0.1, 0.2, 0.05) == "leans"
-    assert claims.verdict(0.1, float("nan"), 0.05) == "leans"  # one seed: no test
+    assert claims.verdict(0.1, float("nan"), 0.05) == "leans"  # no spread: no test
+    one = claims.compare("MMM", "3 VBC matches FC", "vbc_vdn", np.array([0.9]), "fc", np.array([0.1, 0.2]), 0.05)
+    assert one["verdict"] == claims.UNTESTED  # one seed a side: no verdict, not even a lean
     assert claims.verdict(-0.1, 0.2, 0.05) == "leans against"
     assert claims.verdict(-0.1, 0.01, 0.05) == "fails"
     assert math.isnan(claims.welch_p(np.array([0.5]), np.array([0.1, 0.2])))
