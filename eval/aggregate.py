@@ -43,6 +43,7 @@ import tyro  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs  # noqa: E402
+from eval.claims import UNTESTED  # noqa: E402
 from eval.runs import (  # noqa: E402
     METHODS,
     Run,
@@ -242,7 +243,7 @@ def aggregate(args: AggregateArgs) -> dict:
             point, interval = interval_estimates((scores[x], scores[y]), improvement, args.reps, args.seed)
             low, high = float(interval[0, 0]), float(interval[1, 0])
             improvement_rows.append({"x": x, "y": y, "probability": float(point[0]), "low": low, "high": high,
-                                     "verdict": verdict(low, high) if sel.seeds >= 2 else "untested: one seed",
+                                     "verdict": verdict(low, high) if sel.seeds >= 2 else UNTESTED,
                                      "maps": len(sel.maps), "seeds": sel.seeds})  # one run a side resamples to itself
     return {"selection": sel, "scores": score_rows, "curve": curve_rows, "improvement": improvement_rows}
 

@@ -208,6 +208,15 @@ def aligned(runs: list[Run], metric: str) -> tuple[np.ndarray, np.ndarray]:
 THRESHOLDS = ("own", "calibrated")
 
 
+def calibrated_choice(run: Run, rule: str = "paper") -> dict | None:
+    """The setting eval/calibrate.py's ``rule`` chose for the run's final model (its calibration.json),
+    or None: no calibration, no such rule, or one made for an earlier model."""
+    calibration = run.calibration
+    if calibration is None or calibration["validation"]["model_env_steps"] != run.env_steps:
+        return None
+    return calibration["choices"].get(rule)
+
+
 def calibrated(run: Run, rule: str = "paper") -> Run:
     """The run with its final test at the thresholds eval/calibrate.py's ``rule`` chose on validation
     battles (its calibration.json, played on the same held-out battles as test.json); a run without
@@ -219,9 +228,8 @@ def calibrated(run: Run, rule: str = "paper") -> Run:
         # No thresholds to choose: the same test, marked so that a table's caption reads alike for every method.
         tested.__dict__["test"] = {**run.test, "thresholds": rule}  # what Run.test would have cached
         return tested
-    calibration = run.calibration
-    choice = None if calibration is None else calibration["choices"].get(rule)
-    if choice is None or calibration["validation"]["model_env_steps"] != run.env_steps:
+    choice = calibrated_choice(run, rule)
+    if choice is None:
         return run
     tested.__dict__["test"] = {**run.test, **choice["test"], "delta1": choice["delta1"], "delta2": choice["delta2"],
                                "thresholds": rule}
@@ -243,11 +251,11 @@ def load_learner(path: str, thresholds: str = "own", rule: str = "paper") -> tup
         raise ValueError(f"--thresholds must be one of {', '.join(THRESHOLDS)}, got {thresholds!r}")
     if thresholds == "own" or not vbc.COMMS[run_args.comm].thresholds:
         return learner, run_args
-    calibration = os.path.join(os.path.dirname(os.path.abspath(path)), "calibration.json")
-    if not os.path.isfile(calibration):
-        raise ValueError(f"no calibration.json beside {path!r}: run eval/calibrate.py on its runs first")
-    with open(calibration) as f:
-        choice = json.load(f)["choices"][rule]
+    run = read_run(os.path.dirname(os.path.abspath(path)))
+    choice = None if run is None else calibrated_choice(run, rule)
+    if choice is None:
+        raise ValueError(f"no calibration of this model beside {path!r} (calibration.json, by the {rule} rule): "
+                         "run eval/calibrate.py on its runs first")
     learner.args = run_args = replace(run_args, delta1=choice["delta1"], delta2=choice["delta2"])
     return learner, run_args
 
