@@ -925,12 +925,17 @@ def evaluate(learner: Learner, env: CommCounter, episodes: int, seed: int,
         active &= ~done
         last = np.where(done[:, None], 0, actions)
         h = forget_finished(h, done, env.n_agents)
+    per_episode = {"win_rate": won, "return": returns, "beta": beta, "episode_length": lengths, **extra}
+    return mean_and_se({key: values[:episodes] for key, values in per_episode.items()})
+
+
+def mean_and_se(per_episode: dict[str, np.ndarray]) -> dict[str, float]:
+    """Each metric's mean over its episodes and, as ``<metric>_se``, the standard error of that mean."""
     result = {}
-    for key, values in {"win_rate": won, "return": returns, "beta": beta, "episode_length": lengths,
-                        **extra}.items():
-        values = values[:episodes].astype(np.float64)
+    for key, values in per_episode.items():
+        values = np.asarray(values, dtype=np.float64)
         result[key] = float(values.mean())
-        result[f"{key}_se"] = float(values.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0
+        result[f"{key}_se"] = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
     return result
 
 

@@ -211,10 +211,7 @@ def over_seeds(summary: list[dict]) -> list[dict]:
     rows = []
     for (env, method, rule), runs in groups.items():
         row = {"env": env, "method": method, "rule": rule, "seeds": len(runs)}
-        for key in ("test_win_rate", "test_beta"):
-            values = np.array([r[key] for r in runs])
-            row[key] = float(values.mean())
-            row[f"{key}_se"] = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
+        row.update(vbc.mean_and_se({key: [r[key] for r in runs] for key in ("test_win_rate", "test_beta")}))
         rows.append(row)
     return rows
 

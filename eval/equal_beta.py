@@ -27,6 +27,7 @@ import tyro  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import vbc  # noqa: E402
 from eval.claims import welch_p  # noqa: E402
 from eval.runs import METHODS, Run, find_runs, label, save_figure, write_table  # noqa: E402
 from eval.tradeoff import pareto_front  # noqa: E402
@@ -46,17 +47,11 @@ class EqualBetaArgs:
     """output path without extension"""
 
 
-def mean_se(values: list[float]) -> tuple[float, float]:
-    """Mean over seeds and its standard error (0 for one seed)."""
-    values = np.asarray(values, float)
-    se = values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0.0
-    return float(values.mean()), float(se)
-
-
 def summary_row(env: str, method: str, rule: str, tests: list[dict], schednet_win: list[float]) -> dict:
     """One table row: the test figures of ``tests`` (one per seed) over seeds, against SchedNet's win rates."""
     win, beta = [t["win_rate"] for t in tests], [t["beta"] for t in tests]
-    (win_mean, win_se), (beta_mean, beta_se) = mean_se(win), mean_se(beta)
+    stats = vbc.mean_and_se({"win": win, "beta": beta})  # over seeds
+    win_mean, win_se, beta_mean, beta_se = stats["win"], stats["win_se"], stats["beta"], stats["beta_se"]
     versus = method != "schednet"
     return {"env": env, "method": method, "rule": rule, "seeds": len(tests), "win_rate": win_mean,
             "win_rate_se": win_se, "beta": beta_mean, "beta_se": beta_se,

@@ -74,11 +74,7 @@ def random_play(env_name: str, episodes: int, seed: int = vbc.TEST_SEED) -> dict
             if key.startswith("episode_") and key != "episode_length":
                 metrics.setdefault(key[len("episode_"):], np.zeros(episodes))[finished] = values[finished]
         active &= ~done
-    result = {}
-    for key, values in {"return": returns, **metrics}.items():
-        result[key] = float(values.mean())
-        result[f"{key}_se"] = float(values.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0
-    return result
+    return vbc.mean_and_se({"return": returns, **metrics})
 
 
 def random_row(env_name: str, episodes: int, metrics: tuple[str, ...]) -> dict:
@@ -105,12 +101,12 @@ def parked_row(episodes: int, seed: int = vbc.TEST_SEED) -> dict:
         world = game.unwrapped.world
         landmarks = np.array([lm.state.p_pos for lm in world.landmarks])
         per_battle.append(steps * collisions(landmarks, np.array([a.size for a in world.agents])))
-    per_battle = np.array(per_battle, dtype=np.float64)
+    cover = vbc.mean_and_se({"collisions": np.array(per_battle)})
     nan = float("nan")
     return {"env": "navigation", "method": "parked", "seeds": 0, "env_steps": 0,
             "source": f"agents parked on the landmarks of the {episodes} test battles",
-            "distance": 0.0, "distance_ci": 0.0, "collisions": float(per_battle.mean()),
-            "collisions_ci": 1.96 * float(per_battle.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0,
+            "distance": 0.0, "distance_ci": 0.0, "collisions": cover["collisions"],
+            "collisions_ci": 1.96 * cover["collisions_se"],
             "beta": 0.0, "beta_ci": 0.0, "return": nan, "return_ci": 0.0}
 
 
