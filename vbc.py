@@ -132,6 +132,10 @@ class Args:
     resume: str | None = None
     """checkpoint to continue a run from, in that checkpoint's folder and with its settings (only --total-timesteps
     and --cuda may be given with it)"""
+    resume_without_replay: bool = False
+    """with --resume, go on when the checkpoint's replay files (replay/ beside it) are gone, e.g. a run folder
+    copied without them: the buffer starts empty and refills, the one way such a run departs from an uncut one
+    (test.json lists the env steps where it happened)"""
     track: bool = False
     """log to Weights & Biases (needs `pip install wandb`)"""
     wandb_project: str = "vbc"
@@ -381,7 +385,8 @@ def default_schednet_k(env: str, n_agents: int) -> int:
 
 
 DEFAULT_TOTAL_TIMESTEPS = 4_000_000
-RESUME_MAY_CHANGE = ("resume", "total_timesteps", "cuda", "env")  # the rest of a resumed run is its args.json
+# The rest of a resumed run is its args.json.
+RESUME_MAY_CHANGE = ("resume", "resume_without_replay", "total_timesteps", "cuda", "env")
 
 
 def resolve_args(args: Args, n_agents: int) -> Args:
@@ -1192,7 +1197,8 @@ def resumed_settings(args: Args) -> tuple[Args, dict | None]:
         raise ValueError(f"--resume goes on with the run's own settings (its args.json); only --total-timesteps "
                          f"and --cuda may be given with it, not {', '.join(given)}")
     total = saved.total_timesteps if args.total_timesteps is None else args.total_timesteps
-    return dataclasses.replace(saved, resume=args.resume, cuda=args.cuda or saved.cuda, total_timesteps=total), resumed
+    return dataclasses.replace(saved, resume=args.resume, resume_without_replay=args.resume_without_replay,
+                               cuda=args.cuda or saved.cuda, total_timesteps=total), resumed
 
 
 @dataclass
@@ -1243,8 +1249,8 @@ def start_run(args: Args, resumed: dict | None) -> TrainingRun:
             raise ValueError(f"checkpoint {args.resume!r} has sizes {resumed['dims']}, this env has {run.dims}")
         for name in ("agent", "mixer", "target_agent", "target_mixer", "optimizer"):
             getattr(learner, name).load_state_dict(resumed[name])
-        run.buffer.load(run.path("replay"), resumed["buffer"])
         run.progress = resumed["progress"]
+        load_replay(run, resumed["buffer"])
         rng.bit_generator.state = resumed["rng"]["numpy"]
         torch.set_rng_state(resumed["rng"]["torch"])
         random.setstate(resumed["rng"]["python"])
@@ -1271,6 +1277,22 @@ def start_run(args: Args, resumed: dict | None) -> TrainingRun:
     run.bar = tqdm(total=args.total_timesteps, initial=run.progress["env_steps"], unit="step", dynamic_ncols=True,
                    desc=f"{args.comm}+{args.mixer} {envs.canonical_name(args.env)}")
     return run
+
+
+def load_replay(run: TrainingRun, saved: dict) -> None:
+    """The resumed run's replay buffer from its replay files or, if they are gone and
+    --resume-without-replay allows it, an empty buffer (learning waits for a batch to refill)."""
+    folder = run.path("replay")
+    missing = [name for _, name in saved["files"] if not os.path.isfile(os.path.join(folder, name))]
+    if not missing:
+        run.buffer.load(folder, saved)
+        return
+    if not run.args.resume_without_replay:
+        raise ValueError(f"{len(missing)} replay file(s) that {run.args.resume!r} needs are missing from {folder!r} "
+                         f"({missing[0]}, ...); --resume-without-replay goes on with an empty replay buffer")
+    steps = run.progress["env_steps"]
+    print(f"resuming at step {steps:,} without the replay files: the buffer refills from empty", flush=True)
+    run.progress["replay_refills"] = [*run.progress.get("replay_refills", []), steps]
 
 
 def start_episodes(run: TrainingRun) -> None:
@@ -1364,7 +1386,8 @@ def final_test(run: TrainingRun) -> dict[str, float]:
     print(f"final test: {args.test_episodes} held-out battles ...", flush=True)
     result = test_battles(run.learner, args.env, parse_env_kwargs(args.env_kwargs), args.test_episodes)
     test = {"env_steps": run.progress["env_steps"], "episodes": args.test_episodes, "seed": TEST_SEED,
-            "delta1": args.delta1, "delta2": args.delta2, **result}
+            "delta1": args.delta1, "delta2": args.delta2, **result,
+            "replay_refills": run.progress.get("replay_refills", [])}  # resumes whose buffer started empty
     tmp = run.path("test.json.tmp")
     with open(tmp, "w") as f:
         json.dump(test, f, indent=2)

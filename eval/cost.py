@@ -9,7 +9,8 @@ every session; the time a killed session spent after its last checkpoint, and th
 not in it. A run's speed is its env steps over that time (the last row's steps_per_second covers
 only the last session). Writes ``<out>.md`` and ``<out>.csv``: per map and method the runs, hours
 per run and in all, CPU-hours (hours times threads per run) and env steps/s; a row per map over
-its methods where there are several maps, and a total row.
+its methods where there are several maps, and a total row; then the runs that went on without their
+replay files (vbc.py --resume-without-replay), which departs from an uncut run.
 """
 
 from __future__ import annotations
@@ -61,16 +62,28 @@ def cost_row(env: str, method: str, runs: list[Run], threads: int) -> dict:
             "env_steps_per_second": float(steps.sum() / seconds.sum()) if seconds.sum() > 0 else float("nan")}
 
 
+def selected_runs(args: CostArgs) -> list[Run]:
+    runs = [r for r in find_runs(args.runs) if not args.envs or r.env in args.envs]
+    if not runs:
+        raise ValueError(f"no run folders found in {', '.join(args.runs)}"
+                         + (f" for envs {', '.join(args.envs)}" if args.envs else ""))
+    return runs
+
+
+def refilled(runs: list[Run]) -> list[str]:
+    """The runs resumed without their replay files (vbc.py --resume-without-replay), each with the
+    env steps where its buffer started empty again (test.json's replay_refills)."""
+    return [f"{r.env} {label(r.method)} seed {r.seed} at step {', '.join(f'{s:,}' for s in r.test['replay_refills'])}"
+            for r in runs if r.test and r.test.get("replay_refills")]
+
+
 def cost(args: CostArgs) -> list[dict]:
     """One row per (env, method), an "all" row per env (where there are several), then the total."""
     for name in ("cores", "threads_per_run", "runs_at_once"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    runs = [r for r in find_runs(args.runs) if not args.envs or r.env in args.envs]
-    if not runs:
-        raise ValueError(f"no run folders found in {', '.join(args.runs)}"
-                         + (f" for envs {', '.join(args.envs)}" if args.envs else ""))
+    runs = selected_runs(args)
     rows = []
     grouped = group(runs, args.envs)
     for env, by_method in grouped.items():
@@ -87,7 +100,7 @@ def machine(args: CostArgs) -> tuple[int, int]:
     return cores, args.runs_at_once or max(1, cores // args.threads_per_run)
 
 
-def markdown(rows: list[dict], args: CostArgs) -> str:
+def markdown(rows: list[dict], args: CostArgs, refills: list[str] = ()) -> str:
     cores, at_once = machine(args)
     total = rows[-1]
     lines = [f"**Training time** on a {cores}-core CPU machine, {args.threads_per_run} thread(s) per run, {at_once} "
@@ -101,6 +114,8 @@ def markdown(rows: list[dict], args: CostArgs) -> str:
         env = "**all**" if r["env"] == "all" else r["env"]
         lines.append(f"| {env} | {name} | {r['runs']} | {r['env_steps_per_run']:,.0f} | {r['hours_per_run']:.2f} | "
                      f"{r['hours']:.2f} | {r['cpu_hours']:.2f} | {r['env_steps_per_second']:,.0f} |")
+    lines += ["", "Runs resumed in a later session without their replay files, so with the buffer refilled from "
+              f"empty there: {'; '.join(refills) if refills else 'none'}."]
     return "\n".join(lines) + "\n"
 
 
@@ -110,7 +125,7 @@ def main() -> None:
         rows = cost(args)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
-    text = markdown(rows, args)
+    text = markdown(rows, args, refilled(selected_runs(args)))
     write_table(text, rows, args.out)
     print(text)
     print(f"wrote {args.out}.md and {args.out}.csv")

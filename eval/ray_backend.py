@@ -81,6 +81,7 @@ class Spec:
     run_dir: str  # absolute, as the store's node sees it
     sync_files: bool
     scratch_dir: str | None
+    resume_without_replay: bool  # a cut run whose replay files are gone resumes with an empty buffer
 
 
 # ----------------------------------------------------------------------------- logs
@@ -381,10 +382,12 @@ def run_attempt(spec: Spec, store: Any) -> dict:
     syncer = Syncer(store, spec.name, attempt, work, log_path) if spec.sync_files else None
     base = shlex.split(spec.command) if spec.command else [sys.executable, os.path.join(REPO, "vbc.py")]
     if decision["status"] == "resume":
+        from eval.run_experiments import resume_argv
+
         if syncer is not None:
             syncer.sent = fetch(store, decision["folder"], decision["files"], work)
         checkpoint = os.path.join(work, decision["folder"], "checkpoint.pt")
-        argv = base + ["--resume", checkpoint, "--total-timesteps", str(spec.total_timesteps)]
+        argv = resume_argv(base, checkpoint, spec.total_timesteps, spec.resume_without_replay)
         what = f"resume from the checkpoint at step {decision['steps']}"
     else:
         argv = base + with_run_dir(spec.new_flags, work)
@@ -508,7 +511,7 @@ def run_all(args: Any, todo: list, total: int, store: Any, outcome: dict[str, li
     from tqdm import tqdm
 
     waiting = [Spec(j.name, j.key, j.new_flags, args.total_timesteps, args.threads_per_run, args.command,
-                    args.run_dir, args.sync_files, args.scratch_dir) for j in todo]
+                    args.run_dir, args.sync_files, args.scratch_dir, args.resume_without_replay) for j in todo]
     running: dict[Any, tuple[str, Any]] = {}  # the run call -> (run name, its worker)
     bar = tqdm(total=total, initial=total - len(todo), unit="run", dynamic_ncols=True, desc="grid", smoothing=0)
     last_notes = 0.0

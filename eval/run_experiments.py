@@ -84,6 +84,9 @@ class RunnerArgs:
     --run-dir on the machine running this command after every checkpoint (the head node with ray://)"""
     scratch_dir: str | None = None
     """ray --sync-files: the folder on each node where runs work (default: the node's temporary folder)"""
+    resume_without_replay: bool = False
+    """resume cut runs whose replay files are gone (their folders copied without replay/) with an empty replay
+    buffer (vbc.py --resume-without-replay); without it such a run stops with an error"""
     max_retries: int = 3
     """ray: how often a run whose worker or vbc.py process was killed is restarted from its last checkpoint"""
 
@@ -149,6 +152,12 @@ def status_of(run: Run | None, total_timesteps: int) -> str:
     return "resume" if run is not None and run.file("checkpoint.pt") else "new"
 
 
+def resume_argv(base: list[str], checkpoint: str, total_timesteps: int, without_replay: bool) -> list[str]:
+    """The command that goes on with a cut run from its checkpoint, to the grid's budget."""
+    return base + ["--resume", checkpoint, "--total-timesteps", str(total_timesteps)] + \
+        (["--resume-without-replay"] if without_replay else [])
+
+
 def plan(args: RunnerArgs, base: list[str] | None = None) -> list[Job]:
     """What each run of the grid needs, judged from the run folders already in --run-dir; ``base``
     is the training command (default: --command, else this Python running vbc.py)."""
@@ -172,7 +181,8 @@ def plan(args: RunnerArgs, base: list[str] | None = None) -> list[Job]:
                 if status == "done":
                     argv = []
                 elif status == "resume":
-                    argv = base + ["--resume", run.file("checkpoint.pt")] + total
+                    argv = resume_argv(base, run.file("checkpoint.pt"), args.total_timesteps,
+                                       args.resume_without_replay)
                 else:
                     argv = base + new_flags
                 jobs.append(Job(canonical, method, seed, status, argv, run_env, new_flags))

@@ -84,8 +84,10 @@ if [[ $variant == paper ]]; then
         steps=${MPE_STEPS:-200000}; flags="--eval-interval=20000 --epsilon-anneal-steps=50000 --train-every-episodes=1" ;;
       *) flags="" ;;
     esac
+    # A run cut in one sitting may go on in another whose machine has only its checkpoint.pt (some 1 MB,
+    # committed), not its replay files (hundreds of MB): it then refills its buffer (test.json says where).
     runner=(python eval/run_experiments.py --envs "$env" $seeds --total-timesteps "$steps" --run-dir "$run_dir"
-            --vbc-args="$flags")
+            --resume-without-replay --vbc-args="$flags")
     if [[ -n ${DRY_RUN:-} ]]; then  # the plan: runs, env steps and hours at the speed measured here
       "${runner[@]}" --dry-run --speed-from results/paper/runs_speed_probe results/paper/runs_budget_probe results/lambda/runs_x1 | grep -v -E '^  (new|resume|done) '
       continue

@@ -242,6 +242,7 @@ def test_cost_takes_each_runs_last_wall_time_which_a_resume_carries_over(tmp_pat
     text = cost.markdown(rows, cost.CostArgs(runs=("x",), cores=16, threads_per_run=2))
     assert "on a 16-core CPU machine, 2 thread(s) per run, 8 run(s) at once: 5.0 run-hours" in text
     assert "| 3m | FC | 1 | 4,000 | 1.50 | 1.50 | 3.00 | 1 |" in text
+    assert "with the buffer refilled from empty there: none." in text
     with pytest.raises(ValueError, match="--threads-per-run must be >= 1"):
         cost.cost(cost.CostArgs(runs=(str(root),), threads_per_run=0))
 
@@ -254,6 +255,16 @@ def test_vbc_carries_its_clock_over_a_resume(tmp_path):
     wall = run.metrics["wall_time"]
     assert list(run.metrics["env_steps"]) == [0, 200, 400] and wall[-1] > before and (np.diff(wall) > 0).all()
     assert cost.training_seconds(run) == wall[-1]
+
+
+def test_cost_names_the_runs_that_went_on_without_their_replay_files(tmp_path):
+    run_dir = short_run(tmp_path, env="signal", total_timesteps=200, test_episodes=4)
+    shutil.rmtree(os.path.join(run_dir, "replay"))
+    vbc.train(vbc.Args(resume=os.path.join(run_dir, "checkpoint.pt"), total_timesteps=400, resume_without_replay=True))
+    args = cost.CostArgs(runs=(str(tmp_path),))
+    assert cost.refilled(cost.selected_runs(args)) == ["signal VBC+VDN seed 3 at step 200"]
+    text = cost.markdown(cost.cost(args), args, cost.refilled(cost.selected_runs(args)))
+    assert "refilled from empty there: signal VBC+VDN seed 3 at step 200." in text
 
 
 # ----------------------------------------------------------------------------- pooled Pareto front

@@ -115,7 +115,12 @@ def test_finished_runs_are_skipped_and_cut_ones_resumed(fake, monkeypatch):
 
     assert run_experiments.run_grid(runner())["skipped"] and calls() == []  # all done: nothing runs
     # A larger budget extends every run from its checkpoint.
-    assert {j.status for j in run_experiments.plan(runner(total_timesteps=500))} == {"resume"}
+    extended = run_experiments.plan(runner(total_timesteps=500))
+    assert {j.status for j in extended} == {"resume"}
+    assert not any("--resume-without-replay" in j.argv for j in extended)
+    # ... and, when told, goes on where a run folder came without its replay files.
+    assert all(j.argv[-1] == "--resume-without-replay"
+               for j in run_experiments.plan(runner(total_timesteps=500, resume_without_replay=True)))
 
 
 def test_runs_start_seed_by_seed(fake):

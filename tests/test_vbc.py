@@ -4,6 +4,7 @@ import csv
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -466,6 +467,22 @@ def test_a_resumed_run_goes_on_exactly_as_the_uninterrupted_run(tmp_path):
              for r in csv.DictReader(open(os.path.join(d, "metrics.csv")))] for d in (whole, cut)]
     assert [int(r["env_steps"]) for r in rows[0]] == [0, 200, 400, 600] and rows[0] == rows[1]
     assert json.load(open(os.path.join(whole, "test.json"))) == json.load(open(os.path.join(cut, "test.json")))
+
+
+def test_a_run_whose_replay_files_are_gone_resumes_only_when_told_and_with_an_empty_buffer(tmp_path):
+    run_dir = short_run(tmp_path, total_timesteps=200)
+    shutil.rmtree(os.path.join(run_dir, "replay"))  # e.g. a run folder copied without it
+    checkpoint = os.path.join(run_dir, "checkpoint.pt")
+    with pytest.raises(ValueError, match="replay file.* missing .*--resume-without-replay"):
+        vbc.train(args(resume=checkpoint, total_timesteps=400))
+    vbc.train(args(resume=checkpoint, total_timesteps=400, resume_without_replay=True))
+    rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
+    assert [int(r["env_steps"]) for r in rows] == [0, 200, 400]
+    payload = vbc.load_checkpoint(checkpoint)
+    # The buffer holds only the episodes played since the resume; the test names the step it restarted at.
+    assert payload["buffer"]["added"] < payload["progress"]["episodes"]
+    assert payload["progress"]["replay_refills"] == [200]
+    assert json.load(open(os.path.join(run_dir, "test.json")))["replay_refills"] == [200]
 
 
 def test_resume_keeps_the_runs_budget_unless_told_and_refuses_other_flags(tmp_path):
