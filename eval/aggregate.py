@@ -17,7 +17,7 @@ percentile intervals of ``--reps`` stratified-bootstrap resamples (runs redrawn 
   budget, maps having budgets of their own (``<out>_curve.png``/``.svg``/``.csv``);
 - P(X > Y), the probability that a run of X on a map beats one of Y, averaged over maps, for the
   paper's claim pairs, with a verdict: better where its interval lies above 0.5, worse below, else
-  no clear difference.
+  no clear difference; untested with fewer than 3 seeds per map and method (``MIN_SEEDS``).
 
 Writes ``<out>.md`` (both tables, the maps and seeds), ``<out>_scores.csv``, ``<out>_improvement.csv``
 and the figures.
@@ -137,6 +137,15 @@ def interval_estimates(scores: np.ndarray | tuple[np.ndarray, np.ndarray], func:
     return point["x"], interval["x"]
 
 
+# A stratified bootstrap of n runs a side draws among few distinct samples (one for n = 1, three for
+# n = 2), so its interval says little: verdicts wait for this many seeds per map and method.
+MIN_SEEDS = 3
+
+
+def untested(seeds: int) -> str:
+    return UNTESTED if seeds == 1 else f"untested: {seeds} seeds"
+
+
 def verdict(low: float, high: float) -> str:
     """The verdict on P(X > Y) from its interval."""
     if low > 0.5:
@@ -147,8 +156,8 @@ def verdict(low: float, high: float) -> str:
 
 
 def sentence(row: dict) -> str:
-    if row["verdict"] == "no clear difference":
-        return "no clear difference"
+    if row["verdict"] not in ("better", "worse"):  # no clear difference, or untested
+        return row["verdict"]
     return f"{label(row['x'])} {row['verdict']} than {label(row['y'])}"
 
 
@@ -243,8 +252,8 @@ def aggregate(args: AggregateArgs) -> dict:
             point, interval = interval_estimates((scores[x], scores[y]), improvement, args.reps, args.seed)
             low, high = float(interval[0, 0]), float(interval[1, 0])
             improvement_rows.append({"x": x, "y": y, "probability": float(point[0]), "low": low, "high": high,
-                                     "verdict": verdict(low, high) if sel.seeds >= 2 else UNTESTED,
-                                     "maps": len(sel.maps), "seeds": sel.seeds})  # one run a side resamples to itself
+                                     "verdict": verdict(low, high) if sel.seeds >= MIN_SEEDS else untested(sel.seeds),
+                                     "maps": len(sel.maps), "seeds": sel.seeds})
     return {"selection": sel, "scores": score_rows, "curve": curve_rows, "improvement": improvement_rows}
 
 
@@ -267,7 +276,8 @@ def markdown(result: dict, args: AggregateArgs) -> str:
         lines.append(f"| {label(r['method'])} | " + " | ".join(cells) + " |")
     lines += ["", "**Probability of improvement** P(X > Y): that a run of X beats a run of Y on the same map "
               "(ties count half), averaged over the maps; better where its interval lies above 0.5, worse where "
-              "below", "", "| X | Y | P(X > Y) | 95% interval | verdict |", "|---|---|---|---|---|"]
+              f"below (with at least {MIN_SEEDS} seeds: fewer give the bootstrap too few distinct resamples)", "",
+              "| X | Y | P(X > Y) | 95% interval | verdict |", "|---|---|---|---|---|"]
     for r in result["improvement"]:
         lines.append(f"| {label(r['x'])} | {label(r['y'])} | {r['probability']:.2f} | "
                      f"[{r['low']:.2f}, {r['high']:.2f}] | {sentence(r)} |")

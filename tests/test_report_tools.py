@@ -193,6 +193,18 @@ def test_aggregates_over_maps_with_the_smallest_common_seed_count(map_grid):
     assert "| VBC+VDN | VDN | 1.00 | [1.00, 1.00] | VBC+VDN better than VDN |" in text
 
 
+def test_two_seeds_give_the_probability_of_improvement_but_no_verdict(map_grid):
+    for run in find_runs(str(map_grid)):
+        if run.seed == 3:
+            shutil.rmtree(run.path)
+    result = aggregate.aggregate(aggregate.AggregateArgs(runs=(str(map_grid),), reps=200))
+    poi = {(r["x"], r["y"]): r for r in result["improvement"]}
+    # Both VBC+VDN runs beat both VDN runs in every resample, yet two seeds are no test.
+    assert poi[("vbc_vdn", "vdn")]["probability"] == 1.0 and poi[("vbc_vdn", "vdn")]["verdict"] == "untested: 2 seeds"
+    text = aggregate.markdown(result, aggregate.AggregateArgs(runs=("x",), reps=200))
+    assert "| VBC+VDN | VDN | 1.00 | [1.00, 1.00] | untested: 2 seeds |" in text
+
+
 def test_verdicts_on_the_probability_of_improvement():
     assert aggregate.verdict(0.55, 0.9) == "better"
     assert aggregate.verdict(0.1, 0.45) == "worse"
