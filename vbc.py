@@ -486,15 +486,22 @@ class EpisodeBuffer:
             if name.startswith("episodes_") and name not in kept:
                 os.remove(os.path.join(folder, name))
 
+    @staticmethod
+    def missing_files(folder: str, saved: dict) -> list[str]:
+        """The replay files that ``save``'s return value lists and ``folder`` lacks."""
+        return [name for _, name in saved["files"] if not os.path.isfile(os.path.join(folder, name))]
+
     def load(self, folder: str, saved: dict) -> None:
         """The buffer as ``save`` left it, from its return value and the replay files in ``folder``."""
+        missing = self.missing_files(folder, saved)
+        if missing:
+            path = os.path.join(folder, missing[0])
+            raise ValueError(f"replay file {path!r}, which the checkpoint needs, is missing")
         self.next_slot, self.added, self.files = saved["next_slot"], saved["added"], saved["files"]
         kept = min(self.added, self.capacity)
         slots: list[dict | None] = [None] * kept
         for first, name in self.files:
             path = os.path.join(folder, name)
-            if not os.path.isfile(path):
-                raise ValueError(f"replay file {path!r}, which the checkpoint needs, is missing")
             for g, ep in enumerate(load_without_pickle(path, "replay file")["episodes"], start=first):
                 if g >= self.added - kept:
                     slots[g % self.capacity] = {k: v.numpy() if isinstance(v, torch.Tensor) else v
@@ -1283,7 +1290,7 @@ def load_replay(run: TrainingRun, saved: dict) -> None:
     """The resumed run's replay buffer from its replay files or, if they are gone and
     --resume-without-replay allows it, an empty buffer (learning waits for a batch to refill)."""
     folder = run.path("replay")
-    missing = [name for _, name in saved["files"] if not os.path.isfile(os.path.join(folder, name))]
+    missing = EpisodeBuffer.missing_files(folder, saved)
     if not missing:
         run.buffer.load(folder, saved)
         return

@@ -63,6 +63,11 @@ def cost_row(env: str, method: str, runs: list[Run], threads: int) -> dict:
 
 
 def selected_runs(args: CostArgs) -> list[Run]:
+    """The runs the table covers, once the machine's figures are checked."""
+    for name in ("cores", "threads_per_run", "runs_at_once"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     runs = [r for r in find_runs(args.runs) if not args.envs or r.env in args.envs]
     if not runs:
         raise ValueError(f"no run folders found in {', '.join(args.runs)}"
@@ -77,13 +82,10 @@ def refilled(runs: list[Run]) -> list[str]:
             for r in runs if r.test and r.test.get("replay_refills")]
 
 
-def cost(args: CostArgs) -> list[dict]:
-    """One row per (env, method), an "all" row per env (where there are several), then the total."""
-    for name in ("cores", "threads_per_run", "runs_at_once"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    runs = selected_runs(args)
+def cost(args: CostArgs, runs: list[Run] | None = None) -> list[dict]:
+    """One row per (env, method), an "all" row per env (where there are several), then the total;
+    of ``runs`` when given (``selected_runs``), else of the runs ``args`` selects."""
+    runs = selected_runs(args) if runs is None else runs
     rows = []
     grouped = group(runs, args.envs)
     for env, by_method in grouped.items():
@@ -122,10 +124,11 @@ def markdown(rows: list[dict], args: CostArgs, refills: list[str] = ()) -> str:
 def main() -> None:
     args = tyro.cli(CostArgs)
     try:
-        rows = cost(args)
+        runs = selected_runs(args)
+        rows = cost(args, runs)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
-    text = markdown(rows, args, refilled(selected_runs(args)))
+    text = markdown(rows, args, refilled(runs))
     write_table(text, rows, args.out)
     print(text)
     print(f"wrote {args.out}.md and {args.out}.csv")

@@ -274,8 +274,9 @@ def test_cost_names_the_runs_that_went_on_without_their_replay_files(tmp_path):
     shutil.rmtree(os.path.join(run_dir, "replay"))
     vbc.train(vbc.Args(resume=os.path.join(run_dir, "checkpoint.pt"), total_timesteps=400, resume_without_replay=True))
     args = cost.CostArgs(runs=(str(tmp_path),))
-    assert cost.refilled(cost.selected_runs(args)) == ["signal VBC+VDN seed 3 at step 200"]
-    text = cost.markdown(cost.cost(args), args, cost.refilled(cost.selected_runs(args)))
+    found = cost.selected_runs(args)
+    assert cost.refilled(found) == ["signal VBC+VDN seed 3 at step 200"]
+    text = cost.markdown(cost.cost(args, found), args, cost.refilled(found))
     assert "refilled from empty there: signal VBC+VDN seed 3 at step 200." in text
 
 
