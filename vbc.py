@@ -130,8 +130,8 @@ class Args:
     save_model: bool = True
     """after every evaluation, write checkpoint.pt (all training state, for --resume) and model.pt (networks only)"""
     resume: str | None = None
-    """checkpoint to continue a run from, in that checkpoint's folder and with its settings (only --total-timesteps
-    and --cuda may be given with it)"""
+    """checkpoint to continue a run from, in that checkpoint's folder and with its settings (only --total-timesteps,
+    --cuda and --resume-without-replay may be given with it)"""
     resume_without_replay: bool = False
     """with --resume, go on when the checkpoint's replay files (replay/ beside it) are gone, e.g. a run folder
     copied without them: the buffer starts empty and refills, the one way such a run departs from an uncut one
@@ -1188,8 +1188,8 @@ def seed_everything(seed: int) -> np.random.Generator:
 # ----------------------------------------------------------------------------- training
 
 def resumed_settings(args: Args) -> tuple[Args, dict | None]:
-    """With --resume, the run's own settings (only --total-timesteps and --cuda may change) and its
-    checkpoint; otherwise ``args`` and None."""
+    """With --resume, the run's own settings (only --total-timesteps, --cuda and --resume-without-replay
+    may change) and its checkpoint; otherwise ``args`` and None."""
     if not args.resume:
         return args, None
     resumed = load_checkpoint(args.resume)
@@ -1201,8 +1201,8 @@ def resumed_settings(args: Args) -> tuple[Args, dict | None]:
     given = [f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(Args)
              if f.name not in RESUME_MAY_CHANGE and getattr(args, f.name) != f.default]
     if given:
-        raise ValueError(f"--resume goes on with the run's own settings (its args.json); only --total-timesteps "
-                         f"and --cuda may be given with it, not {', '.join(given)}")
+        raise ValueError(f"--resume goes on with the run's own settings (its args.json); only --total-timesteps, "
+                         f"--cuda and --resume-without-replay may be given with it, not {', '.join(given)}")
     total = saved.total_timesteps if args.total_timesteps is None else args.total_timesteps
     return dataclasses.replace(saved, resume=args.resume, resume_without_replay=args.resume_without_replay,
                                cuda=args.cuda or saved.cuda, total_timesteps=total), resumed

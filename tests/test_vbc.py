@@ -492,7 +492,8 @@ def test_resume_keeps_the_runs_budget_unless_told_and_refuses_other_flags(tmp_pa
     rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
     assert [int(r["env_steps"]) for r in rows] == [0, 200]
     assert json.load(open(os.path.join(run_dir, "args.json")))["total_timesteps"] == 200
-    with pytest.raises(ValueError, match="only --total-timesteps and --cuda may be given with it, not --seed, --lr"):
+    allowed = "only --total-timesteps, --cuda and --resume-without-replay may be given with it"
+    with pytest.raises(ValueError, match=f"{allowed}, not --seed, --lr"):
         vbc.train(args(resume=checkpoint, lr=1e-3, seed=7))
 
 
