@@ -17,8 +17,10 @@ of its last evaluations up to it. Win rates are compared by Welch's t-test on th
 (two-sided; scipy.stats.ttest_ind with unequal variances): a claim "holds" where the difference
 has the claimed sign and p < ``--alpha``, "leans" where it has that sign but p does not reach
 alpha, "leans against" where it has the other sign and p does not reach alpha, and "fails" where
-it has the other sign and p does. Matching FC (claim 3) cannot be shown by such a test, so it
-holds unless VBC wins significantly less than FC; its beta column says at what cost. The beta
+it has the other sign and p does. Matching FC (claim 3) is a non-inferiority test: the claim is
+that VBC's win rate exceeds FC's less ``--match-margin`` (10 points), tested by Welch's test of
+VBC's values plus the margin against FC's, with the same verdicts; its beta column says at what
+cost. (Not being significantly below FC is no evidence of a match with a few seeds.) The beta
 claim holds where the ratio is at least 2. A scenario whose runs allow no comparison (one side
 missing, as while a grid is under way) gets one row with the verdict "untestable", and a
 comparison with one seed on a side the verdict "untested: one seed". Writes
@@ -64,6 +66,8 @@ class ClaimsArgs:
     """the column compared in claims 1-3 (return where nothing is won, e.g. navigation)"""
     alpha: float = 0.05
     """significance level of the tests"""
+    match_margin: float = 0.1
+    """claim 3's margin, in the metric's units: VBC matches FC where it wins more than FC less this"""
 
 
 UNTESTED = "untested: one seed"
@@ -86,14 +90,16 @@ def verdict(difference: float, p: float, alpha: float) -> str:
     return "fails" if significant else "leans against"
 
 
-def compare(env: str, claim: str, name_a: str, a: np.ndarray, name_b: str, b: np.ndarray, alpha: float) -> dict:
+def compare(env: str, claim: str, name_a: str, a: np.ndarray, name_b: str, b: np.ndarray, alpha: float,
+            margin: float = 0.0) -> dict:
+    """The row testing the claim that a's mean exceeds b's less ``margin`` (0: that a beats b)."""
     difference = float(a.mean() - b.mean())
-    p = welch_p(a, b)
+    p = welch_p(a + margin, b)
     # One seed a side is no test at all (a grid part-way): no verdict, not even a lean.
-    tested = verdict(difference, p, alpha) if min(len(a), len(b)) >= 2 else UNTESTED
+    tested = verdict(difference + margin, p, alpha) if min(len(a), len(b)) >= 2 else UNTESTED
     return {"env": env, "claim": claim, "a": name_a, "b": name_b, "a_mean": float(a.mean()),
-            "b_mean": float(b.mean()), "difference": difference, "p": p, "seeds_a": len(a), "seeds_b": len(b),
-            "verdict": tested}
+            "b_mean": float(b.mean()), "difference": difference, "margin": margin, "p": p, "seeds_a": len(a),
+            "seeds_b": len(b), "verdict": tested}
 
 
 def claims(args: ClaimsArgs) -> list[dict]:
@@ -102,6 +108,8 @@ def claims(args: ClaimsArgs) -> list[dict]:
         raise ValueError(f"--last must be >= 1, got {args.last}")
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha must lie between 0 and 1, got {args.alpha}")
+    if args.match_margin < 0:
+        raise ValueError(f"--match-margin must be >= 0, got {args.match_margin}")
     runs = [r for r in with_thresholds(find_runs(args.runs), args.thresholds) if not args.envs or r.env in args.envs]
     if not runs:
         raise ValueError(f"no run folders found in {', '.join(args.runs)}")
@@ -129,9 +137,7 @@ def claims(args: ClaimsArgs) -> list[dict]:
                                         args.alpha))
         for a in VBC:
             if a in ends and "fc" in ends:
-                row = compare(env, "3 VBC matches FC", a, ends[a], "fc", ends["fc"], args.alpha)
-                if row["verdict"] != UNTESTED:  # only a significant shortfall fails
-                    row["verdict"] = "fails" if row["verdict"] == "fails" else "holds"
+                row = compare(env, "3 VBC matches FC", a, ends[a], "fc", ends["fc"], args.alpha, args.match_margin)
                 row["beta_a"], row["beta_b"] = float(betas[a].mean()), float(betas["fc"].mean())
                 env_rows.append(row)
         for a in VBC:
@@ -157,8 +163,9 @@ def side(name: str) -> str:
 
 def markdown(rows: list[dict], args: ClaimsArgs) -> str:
     what = "win rate" if args.metric == "win_rate" else args.metric
+    margin = f"{args.match_margin * 100:g} points" if args.metric == "win_rate" else f"{args.match_margin:g}"
     lines = [f"**The paper's claims** ({what} at the scenario's common budget; Welch's t-test, two-sided, "
-             f"alpha {args.alpha})", ""]
+             f"alpha {args.alpha}; claim 3 tests that VBC's {what} exceeds FC's less {margin})", ""]
     for env in dict.fromkeys(r["env"] for r in rows):
         env_rows = [r for r in rows if r["env"] == env]
         if env_rows[0]["verdict"] == "untestable":

@@ -278,9 +278,12 @@ def test_claims_are_welch_tests_on_per_seed_values_at_the_common_budget(claim_gr
     pooled = found[("1", "vbc_vdn+vbc_qmix+fc+schednet", "vdn+qmix")]
     assert (pooled["seeds_a"], pooled["seeds_b"]) == (13, 6) and pooled["b_mean"] == pytest.approx(0.3)
     assert found[("2", "vbc_qmix", "schednet")]["verdict"] == "holds"
-    # VBC+QMIX wins a little less than FC (0.75 vs 0.8), not significantly: it matches.
+    # VBC+QMIX wins a little less than FC (0.75 vs 0.8): within the 10-point margin, but three seeds a
+    # side do not show it (non-inferiority: Welch's test of 0.8, 0.85, 0.9 against 0.8, 0.9, 0.7).
     fc = found[("3", "vbc_qmix", "fc")]
-    assert fc["difference"] == pytest.approx(-0.05) and fc["verdict"] == "holds"
+    assert fc["difference"] == pytest.approx(-0.05) and fc["margin"] == 0.1
+    assert fc["p"] == pytest.approx(stats.ttest_ind([0.8, 0.85, 0.9], [0.8, 0.9, 0.7], equal_var=False).pvalue)
+    assert fc["p"] > 0.05 and fc["verdict"] == "leans"
     assert (fc["beta_a"], fc["beta_b"]) == (pytest.approx(0.3), pytest.approx(0.9))
     assert found[("4", "vbc_vdn", "schednet")]["ratio"] == pytest.approx(4.0)
     assert found[("4", "vbc_vdn", "schednet")]["verdict"] == "holds"
@@ -312,11 +315,20 @@ def test_claim_verdicts_by_sign_and_significance():
     one = claims.compare("MMM", "3 VBC matches FC", "vbc_vdn", np.array([0.9]), "fc", np.array([0.1, 0.2]), 0.05)
     assert one["verdict"] == claims.UNTESTED  # one seed a side: no verdict, not even a lean
     assert claims.verdict(-0.1, 0.2, 0.05) == "leans against"
+    # Claim 3 is non-inferiority: 4 points below FC, by little spread, is shown within the 10-point
+    # margin though it is significantly below FC; 50 points below fails.
+    fc = np.array([0.80, 0.81, 0.82])
+    close = claims.compare("MMM", "3 VBC matches FC", "vbc_vdn", np.array([0.76, 0.77, 0.78]), "fc", fc, 0.05, 0.1)
+    assert claims.welch_p(np.array([0.76, 0.77, 0.78]), fc) < 0.05 and close["verdict"] == "holds"
+    far = claims.compare("MMM", "3 VBC matches FC", "vbc_vdn", np.array([0.30, 0.31, 0.32]), "fc", fc, 0.05, 0.1)
+    assert far["verdict"] == "fails"
     assert claims.verdict(-0.1, 0.01, 0.05) == "fails"
     assert math.isnan(claims.welch_p(np.array([0.5]), np.array([0.1, 0.2])))
 
 
 def test_claims_of_a_missing_metric_or_no_runs_are_clear_errors(claim_grid, tmp_path):
+    with pytest.raises(ValueError, match="--match-margin must be >= 0"):
+        claims.claims(claims.ClaimsArgs(runs=(str(claim_grid),), match_margin=-0.1))
     with pytest.raises(ValueError, match="metric 'distance' is not in the metrics.csv"):
         claims.claims(claims.ClaimsArgs(runs=(str(claim_grid),), metric="distance"))
     with pytest.raises(ValueError, match="no run folders found"):
