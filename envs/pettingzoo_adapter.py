@@ -192,10 +192,12 @@ class PettingZooBatchEnv:
                 total[e] += value
                 self._metric_reduce[name] = how
             won[e] = any(bool((infos.get(a) or {}).get("won", False)) for a in acting)
-            # The episode's last frame holds every agent that acted; the next step's, those still in.
+            # The episode's last frame holds every agent that acted; the next step's, those still in
+            # (written again only where someone left: flattening and state() are much of a step's cost).
             self._write(e, observations, infos, set(acting))
             final_obs[e], final_state[e], final_avail[e] = self._obs[e], self._state[e], self._avail[e]
-            self._write(e, observations, infos, set(env.agents))
+            if set(env.agents) != set(acting):
+                self._write(e, observations, infos, set(env.agents))
             if not env.agents:
                 done[e] = True
                 truncated[e] = any(bool(truncations.get(a, False)) for a in acting)
