@@ -385,8 +385,9 @@ def default_schednet_k(env: str, n_agents: int) -> int:
 
 
 DEFAULT_TOTAL_TIMESTEPS = 4_000_000
-# The rest of a resumed run is its args.json.
-RESUME_MAY_CHANGE = ("resume", "resume_without_replay", "total_timesteps", "cuda", "env")
+# The flags a resume may take besides --resume (and --env, if it names the run's own); the rest of a
+# resumed run is its args.json.
+RESUME_MAY_CHANGE = ("total_timesteps", "cuda", "resume_without_replay")
 
 
 def resolve_args(args: Args, n_agents: int) -> Args:
@@ -1199,10 +1200,11 @@ def resumed_settings(args: Args) -> tuple[Args, dict | None]:
     if envs.canonical_name(args.env) != resumed["env"] and args.env != Args.env:
         raise ValueError(f"checkpoint {args.resume!r} is from env {resumed['env']!r}, not {args.env!r}")
     given = [f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(Args)
-             if f.name not in RESUME_MAY_CHANGE and getattr(args, f.name) != f.default]
+             if f.name not in (*RESUME_MAY_CHANGE, "resume", "env") and getattr(args, f.name) != f.default]
     if given:
-        raise ValueError(f"--resume goes on with the run's own settings (its args.json); only --total-timesteps, "
-                         f"--cuda and --resume-without-replay may be given with it, not {', '.join(given)}")
+        *others, last = [f"--{name.replace('_', '-')}" for name in RESUME_MAY_CHANGE]
+        raise ValueError(f"--resume goes on with the run's own settings (its args.json); only {', '.join(others)} "
+                         f"and {last} may be given with it, not {', '.join(given)}")
     total = saved.total_timesteps if args.total_timesteps is None else args.total_timesteps
     return dataclasses.replace(saved, resume=args.resume, resume_without_replay=args.resume_without_replay,
                                cuda=args.cuda or saved.cuda, total_timesteps=total), resumed
