@@ -17,7 +17,8 @@ percentile intervals of ``--reps`` stratified-bootstrap resamples (runs redrawn 
   budget, maps having budgets of their own (``<out>_curve.png``/``.svg``/``.csv``);
 - P(X > Y), the probability that a run of X on a map beats one of Y, averaged over maps, for the
   paper's claim pairs, with a verdict: better where its interval lies above 0.5, worse below, else
-  no clear difference; untested with fewer than 3 seeds per map and method (``MIN_SEEDS``).
+  no clear difference; untested with fewer than 3 seeds per map and method (``MIN_SEEDS``) or fewer
+  than 2 maps (``MIN_MAPS``).
 
 Writes ``<out>.md`` (both tables, the maps and seeds), ``<out>_scores.csv``, ``<out>_improvement.csv``
 and the figures.
@@ -140,10 +141,16 @@ def interval_estimates(scores: np.ndarray | tuple[np.ndarray, np.ndarray], func:
 # A stratified bootstrap of n runs a side draws among few distinct samples (one for n = 1, three for
 # n = 2), so its interval says little: verdicts wait for this many seeds per map and method.
 MIN_SEEDS = 3
+# On one map, P(X > Y) is a per-map question (claims.py's Welch test answers it): three runs of X that
+# all beat three of Y give [1, 1] in every resample, a rank test's p 0.10. Verdicts wait for two maps.
+MIN_MAPS = 2
 
 
-def untested(seeds: int) -> str:
-    return UNTESTED if seeds == 1 else f"untested: {seeds} seeds"
+def untested(seeds: int, maps: int) -> str:
+    """The verdict while the grid is too small for one, naming what it lacks."""
+    if seeds < MIN_SEEDS:
+        return UNTESTED if seeds == 1 else f"untested: {seeds} seeds"
+    return f"untested: {maps} map"
 
 
 def verdict(low: float, high: float) -> str:
@@ -251,8 +258,9 @@ def aggregate(args: AggregateArgs) -> dict:
         if x in scores and y in scores:
             point, interval = interval_estimates((scores[x], scores[y]), improvement, args.reps, args.seed)
             low, high = float(interval[0, 0]), float(interval[1, 0])
+            testable = sel.seeds >= MIN_SEEDS and len(sel.maps) >= MIN_MAPS
             improvement_rows.append({"x": x, "y": y, "probability": float(point[0]), "low": low, "high": high,
-                                     "verdict": verdict(low, high) if sel.seeds >= MIN_SEEDS else untested(sel.seeds),
+                                     "verdict": verdict(low, high) if testable else untested(sel.seeds, len(sel.maps)),
                                      "maps": len(sel.maps), "seeds": sel.seeds})
     return {"selection": sel, "scores": score_rows, "curve": curve_rows, "improvement": improvement_rows}
 
@@ -276,7 +284,8 @@ def markdown(result: dict, args: AggregateArgs) -> str:
         lines.append(f"| {label(r['method'])} | " + " | ".join(cells) + " |")
     lines += ["", "**Probability of improvement** P(X > Y): that a run of X beats a run of Y on the same map "
               "(ties count half), averaged over the maps; better where its interval lies above 0.5, worse where "
-              f"below (with at least {MIN_SEEDS} seeds: fewer give the bootstrap too few distinct resamples)", "",
+              f"below (with at least {MIN_SEEDS} seeds, as fewer give the bootstrap too few distinct resamples, "
+              f"and {MIN_MAPS} maps, as on one the per-map Welch tests of the claims answer)", "",
               "| X | Y | P(X > Y) | 95% interval | verdict |", "|---|---|---|---|---|"]
     for r in result["improvement"]:
         lines.append(f"| {label(r['x'])} | {label(r['y'])} | {r['probability']:.2f} | "

@@ -205,6 +205,15 @@ def test_two_seeds_give_the_probability_of_improvement_but_no_verdict(map_grid):
     assert "| VBC+VDN | VDN | 1.00 | [1.00, 1.00] | untested: 2 seeds |" in text
 
 
+def test_one_map_gives_the_probability_of_improvement_but_no_verdict(map_grid):
+    result = aggregate.aggregate(aggregate.AggregateArgs(runs=(str(map_grid),), envs=("3m",), reps=200))
+    poi = {(r["x"], r["y"]): r for r in result["improvement"]}
+    # Three VBC+VDN runs beating three VDN runs on one map read [1, 1]: a per-map question, not one across maps.
+    assert poi[("vbc_vdn", "vdn")]["probability"] == 1.0 and poi[("vbc_vdn", "vdn")]["verdict"] == "untested: 1 map"
+    text = aggregate.markdown(result, aggregate.AggregateArgs(runs=("x",), reps=200))
+    assert "| VBC+VDN | VDN | 1.00 | [1.00, 1.00] | untested: 1 map |" in text
+
+
 def test_verdicts_on_the_probability_of_improvement():
     assert aggregate.verdict(0.55, 0.9) == "better"
     assert aggregate.verdict(0.1, 0.45) == "worse"
