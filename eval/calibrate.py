@@ -154,7 +154,9 @@ def calibrate_run(run: Run, rules: dict[str, float], args: CalibrateArgs) -> dic
         if setting not in tested:
             (test,) = evaluate_settings(EvalArgs(checkpoint=model_of(run), delta1=(setting[0],),
                                                  delta2=(setting[1],), episodes=args.test_episodes, seed=vbc.TEST_SEED))
-            tested[setting] = {"seed": vbc.TEST_SEED, "episodes": args.test_episodes, **{k: test[k] for k in FIGURES}}
+            # Every figure the battles give, the env's own (catches, distance, collisions) too: the tables read them.
+            tested[setting] = {"seed": vbc.TEST_SEED, "episodes": args.test_episodes,
+                               **{k: v for k, v in test.items() if k not in ("delta1", "delta2")}}
         choices[rule] = {"budget": budget, "delta1": setting[0], "delta2": setting[1],
                          "validation": {k: chosen[k] for k in FIGURES}, "test": tested[setting]}
     result = {"validation": validation_spec(run, args), "grid": rows, "choices": choices}

@@ -5,7 +5,8 @@ against the heuristic prey, beta) for every method found in the run folders.
     python eval/mpe_table.py --runs results/grid/runs --out figures/mpe_table
 
 Each run contributes its final test (test.json) or, without one, the mean of its last ``--last``
-evaluations (columns of its metrics.csv);
+evaluations (columns of its metrics.csv); ``--thresholds calibrated`` takes VBC's final test at the
+thresholds eval/calibrate.py's paper rule chose for it (its calibration.json), as the paper tuned them;
 a cell is the mean over seeds +- the 95% Student-t half-width. Predator-prey's normalized score
 is the catches per episode divided by those of the heuristic predators against the same
 heuristic prey (eval/predator_prey_match.py, ``--reference-episodes`` episodes): above 1, the
@@ -23,6 +24,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import tyro
@@ -30,7 +32,7 @@ import tyro
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import vbc  # noqa: E402
-from eval.runs import find_runs, label, summarize, write_table  # noqa: E402
+from eval.runs import find_runs, label, summarize, with_thresholds, write_table  # noqa: E402
 
 # The paper's cooperative navigation figures (6 agents): average distance, collisions.
 PAPER_NAVIGATION = {"vbc_vdn": (2.687, 0.169), "schednet": (2.798, 0.176), "fc": (2.990, 0.161),
@@ -51,6 +53,9 @@ class MpeTableArgs:
     """episodes of heuristic predators against heuristic prey for the normalized score"""
     random_episodes: int = 256
     """test battles played by random play (the final test's, vbc.TEST_SEED); 0 leaves the row out"""
+    thresholds: Literal["own", "calibrated"] = "own"
+    """VBC's final test at its own thresholds (args.json) or at those eval/calibrate.py's paper rule chose
+    (calibrated: from each run's calibration.json)"""
 
 
 def heuristic_catches(episodes: int) -> float:
@@ -112,7 +117,7 @@ def parked_row(episodes: int, seed: int = vbc.TEST_SEED) -> dict:
 
 def table(args: MpeTableArgs, reference_catches: float | None = None) -> list[dict]:
     """Rows for navigation and predator_prey runs; ``reference_catches`` is computed if not given."""
-    runs = find_runs(args.runs)
+    runs = with_thresholds(find_runs(args.runs), args.thresholds)
     navigation = summarize([r for r in runs if r.env == "navigation"], ("distance", "collisions", "beta", "return"),
                            args.last)
     if navigation and args.random_episodes > 0:

@@ -231,8 +231,11 @@ def calibrated(run: Run, rule: str = "paper") -> Run:
     choice = calibrated_choice(run, rule)
     if choice is None:
         return run
-    tested.__dict__["test"] = {**run.test, **choice["test"], "delta1": choice["delta1"], "delta2": choice["delta2"],
-                               "thresholds": rule}
+    # A figure the calibration did not play (a calibration.json made before it kept the env's own metrics) is
+    # not taken from test.json either: that one was played at other thresholds.
+    own_only = set(run.test) - set(choice["test"]) - {"env_steps", "replay_refills"}
+    tested.__dict__["test"] = {**{k: v for k, v in run.test.items() if k not in own_only}, **choice["test"],
+                               "delta1": choice["delta1"], "delta2": choice["delta2"], "thresholds": rule}
     return tested
 
 

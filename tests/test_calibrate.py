@@ -165,3 +165,27 @@ def test_single_model_figures_play_vbc_at_its_calibrated_thresholds(runs):
     assert load_learner(run.file("model.pt"))[1].delta1 == run.args["delta1"]  # its own, by default
     schednet = next(r for r in find_runs(runs) if r.method == "schednet")
     assert load_learner(schednet.file("model.pt"), "calibrated")[1].comm == "schednet"  # nothing to calibrate
+
+
+def test_the_particle_worlds_table_takes_vbc_at_its_calibrated_thresholds(tmp_path):
+    from eval import mpe_table
+    from eval.runs import calibrated
+
+    root = str(tmp_path)
+    vbc.train(vbc.Args(env="predator_prey", exp_name="vbc_vdn", total_timesteps=200, eval_interval=200,
+                       eval_episodes=2, test_episodes=8, num_envs=4, batch_size=4, run_dir=root))
+    calibrate.calibrate(calibrate.CalibrateArgs(runs=(root,), **GRID))
+    (run,) = find_runs(root)
+    chosen = json.load(open(os.path.join(run.path, "calibration.json")))["choices"]["paper"]["test"]
+    assert {"catches", "catches_se"} <= set(chosen)  # the env's own figures, played at the chosen thresholds
+    for thresholds, test in (("own", run.test), ("calibrated", chosen)):
+        args = mpe_table.MpeTableArgs(runs=(root,), random_episodes=0, thresholds=thresholds)
+        (row,) = mpe_table.table(args, reference_catches=2.0)
+        assert (row["catches"], row["beta"]) == pytest.approx((test["catches"], test["beta"]))
+        assert row["normalized_score"] == pytest.approx(test["catches"] / 2.0)
+    # A calibration.json from before the env's figures were kept: its thresholds' catches are unknown, and
+    # those of test.json (other thresholds) must not stand beside its beta.
+    older = {k: v for k, v in chosen.items() if not k.startswith("catches")}
+    run.__dict__["calibration"] = {**run.calibration, "choices": {"paper": {**run.calibration["choices"]["paper"],
+                                                                            "test": older}}}
+    assert "catches" not in calibrated(run).test and calibrated(run).test["beta"] == chosen["beta"]
