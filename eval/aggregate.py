@@ -8,7 +8,8 @@ probability of improvement for the paper's claims.
 Each method's scores form an (n_seeds x n_maps) matrix: each run's final test (test.json) at its map's
 common budget, or, for runs without one, the mean of its last ``--last`` evaluations. Only maps where
 every ``--methods`` has runs count, and every method gives each map its first n seeds, n the smallest
-count of any (map, method); the output says which maps and how many seeds entered. Intervals are 95%
+count of any (map, method); while some map has 3 seeds (``MIN_SEEDS``) of every method, maps with fewer
+wait rather than cut the others' seeds. The output says which maps and how many seeds entered. Intervals are 95%
 percentile intervals of ``--reps`` stratified-bootstrap resamples (runs redrawn within each map,
 ``rly.get_interval_estimates``), seeded by ``--seed`` so that the same runs give the same numbers.
 
@@ -185,7 +186,8 @@ class Selection:
 
 
 def select(args: AggregateArgs) -> Selection:
-    """The maps where every method has runs, and the first n seeds of each (map, method)."""
+    """The maps where every method has runs (those with MIN_SEEDS of each, where some map has), and the
+    first n seeds of each (map, method)."""
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown or not args.methods:
         raise ValueError(f"--methods takes {', '.join(METHODS)}; got {', '.join(unknown) or 'none'}")
@@ -210,6 +212,15 @@ def select(args: AggregateArgs) -> Selection:
         raise ValueError(f"no map under {', '.join(args.runs)} has runs of every method of --methods "
                          f"({', '.join(args.methods)})" + (": " + "; ".join(notes) if notes else ""))
     by = {(env, m): [r for r in found if r.env == env and r.method == m] for env in kept for m in args.methods}
+    # Every map enters with as many seeds as the thinnest (map, method): a map just begun would cut the
+    # others to its one seed, so while some map has MIN_SEEDS of every method, those below wait.
+    thinnest = {env: min(len(by[env, m]) for m in args.methods) for env in kept}
+    if max(thinnest.values()) >= MIN_SEEDS:
+        for env in [env for env in kept if thinnest[env] < MIN_SEEDS]:
+            notes.append(f"{env} left out: {thinnest[env]} seed(s) of some method, fewer than the {MIN_SEEDS} "
+                         "of every method that other maps have")
+            kept.remove(env)
+        by = {(env, m): rs for (env, m), rs in by.items() if env in kept}
     seeds = min(len(rs) for rs in by.values())
     for (env, m), rs in by.items():
         if len(rs) > seeds:

@@ -205,6 +205,21 @@ def test_two_seeds_give_the_probability_of_improvement_but_no_verdict(map_grid):
     assert "| VBC+VDN | VDN | 1.00 | [1.00, 1.00] | untested: 2 seeds |" in text
 
 
+def test_a_map_just_begun_waits_while_another_has_three_seeds_of_every_method(map_grid):
+    for run in find_runs(str(map_grid)):
+        if run.env == "2s3z" and run.method == "fc" and run.seed >= 2:
+            shutil.rmtree(run.path)
+    sel = aggregate.select(aggregate.AggregateArgs(runs=(str(map_grid),)))
+    assert sel.maps == ["3m"] and sel.seeds == 3  # not both maps cut to FC's one seed on 2s3z
+    assert ("2s3z left out: 1 seed(s) of some method, fewer than the 3 of every method that other maps have"
+            in sel.notes)
+    for run in find_runs(str(map_grid)):  # no map with three of each: every map, with the seeds all have
+        if run.env == "3m" and run.method == "qmix" and run.seed == 3:
+            shutil.rmtree(run.path)
+    sel = aggregate.select(aggregate.AggregateArgs(runs=(str(map_grid),)))
+    assert sel.maps == ["2s3z", "3m"] and sel.seeds == 1
+
+
 def test_one_map_gives_the_probability_of_improvement_but_no_verdict(map_grid):
     result = aggregate.aggregate(aggregate.AggregateArgs(runs=(str(map_grid),), envs=("3m",), reps=200))
     poi = {(r["x"], r["y"]): r for r in result["improvement"]}
