@@ -211,8 +211,7 @@ def test_a_map_just_begun_waits_while_another_has_three_seeds_of_every_method(ma
             shutil.rmtree(run.path)
     sel = aggregate.select(aggregate.AggregateArgs(runs=(str(map_grid),)))
     assert sel.maps == ["3m"] and sel.seeds == 3  # not both maps cut to FC's one seed on 2s3z
-    assert ("2s3z left out: 1 seed(s) of some method, fewer than the 3 of every method that other maps have"
-            in sel.notes)
+    assert "2s3z left out: some method has 1 seed there, while other maps have 3 of every method" in sel.notes
     for run in find_runs(str(map_grid)):  # no map with three of each: every map, with the seeds all have
         if run.env == "3m" and run.method == "qmix" and run.seed == 3:
             shutil.rmtree(run.path)
