@@ -7,7 +7,8 @@ a stated rule, and the chosen setting's figures on the held-out test battles.
 
 Every VBC model (the latest run of each env, method and seed under ``--runs``) plays each setting
 of the grid, and the two ends (everyone talks: delta1 = inf, delta2 = -inf; nobody asks: delta1 =
--inf), on ``--validation-episodes`` validation battles (``vbc.VALIDATION_SEED``), which neither
+-inf), on ``--validation-episodes`` validation battles (256 on the battles, 64 on the slower particle
+worlds: ``VALIDATION_EPISODES``; ``vbc.VALIDATION_SEED``), which neither
 training, its evaluations nor the final test play. A rule then picks one setting from those
 validation figures alone:
 
@@ -34,20 +35,23 @@ import json
 import math
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import envs  # noqa: E402
 import vbc  # noqa: E402
 from eval.evaluate import EvalArgs, evaluate_settings  # noqa: E402
-from eval.runs import Run, find_runs, label, write_rows, write_table  # noqa: E402
+from eval.runs import Run, find_runs, label, scenario_of, write_rows, write_table  # noqa: E402
 from eval.tradeoff import recommend  # noqa: E402
 
 DELTA1_GRID = (0.01, 0.03, 0.06, 0.1, 0.3, 1.0)
 DELTA2_GRID = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
+# The particle worlds step far slower than the battles (results/paper/README.md): fewer validation episodes.
+VALIDATION_EPISODES = {"battles": 256, "particle worlds": 64}
 FIGURES = ("win_rate", "win_rate_se", "return", "return_se", "beta", "beta_se", "episode_length")
 
 
@@ -69,12 +73,19 @@ class CalibrateArgs:
     """request thresholds of the grid"""
     delta2: tuple[float, ...] = DELTA2_GRID
     """reply thresholds of the grid"""
-    validation_episodes: int = 256
-    """validation battles per setting"""
+    validation_episodes: int | None = None
+    """validation battles per setting (default: VALIDATION_EPISODES, by the kind of env)"""
     test_episodes: int = 256
     """held-out test battles for each chosen setting"""
     out: str | None = None
     """summary path without extension (.csv and .md); default <first --runs>/calibration"""
+
+
+def validation_episodes(run: Run, args: CalibrateArgs) -> int:
+    """--validation-episodes where given, else VALIDATION_EPISODES of the run's kind of env."""
+    if args.validation_episodes is not None:
+        return args.validation_episodes
+    return VALIDATION_EPISODES["battles" if scenario_of(run.env) in envs.combat_names() else "particle worlds"]
 
 
 def model_of(run: Run) -> str:
@@ -170,7 +181,7 @@ def calibrate_run(run: Run, rules: dict[str, float], args: CalibrateArgs) -> dic
 def calibrate(args: CalibrateArgs) -> list[dict]:
     """Calibrate every VBC run under ``args.runs``; one summary row per run and rule."""
     for name in ("validation_episodes", "test_episodes"):
-        if getattr(args, name) < 2:
+        if getattr(args, name) is not None and getattr(args, name) < 2:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 2 (a standard error needs two battles)")
     for value in (*args.beta_budget, *args.schednet_fractions):
         if not value > 0 or not math.isfinite(value):
@@ -188,9 +199,10 @@ def calibrate(args: CalibrateArgs) -> list[dict]:
     summary = []
     for i, run in enumerate(runs, 1):
         settings = len(args.delta1) * len(args.delta2) + 2
+        run_args = replace(args, validation_episodes=validation_episodes(run, args))
         print(f"[{i}/{len(runs)}] {run.env} {label(run.method)} seed {run.seed}: {settings} settings on "
-              f"{args.validation_episodes} validation battles", flush=True)
-        result = calibrate_run(run, rules[run.env], args)
+              f"{run_args.validation_episodes} validation battles", flush=True)
+        result = calibrate_run(run, rules[run.env], run_args)
         for rule, c in result["choices"].items():
             v, t = c["validation"], c["test"]
             summary.append({"env": run.env, "method": run.method, "seed": run.seed, "rule": rule, "budget": c["budget"],

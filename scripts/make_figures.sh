@@ -154,9 +154,8 @@ paper() {
   if (( ${#mpe[@]} )); then
     [[ " ${mpe[*]} " == *" navigation "* ]] && python eval/plot_curves.py --runs "$root" --smooth 5 --envs navigation \
       --metric distance --out "$out/navigation_distance"
-    # VBC at the thresholds its calibration chose, as on the maps; 64 validation episodes, as run_grid.sh paper.
-    python eval/calibrate.py --runs "$root" --envs "${mpe[@]}" --validation-episodes 64 "${calibration[@]}" \
-      --out "$out/calibration_mpe"
+    # VBC at the thresholds its calibration chose, as on the maps.
+    python eval/calibrate.py --runs "$root" --envs "${mpe[@]}" "${calibration[@]}" --out "$out/calibration_mpe"
     python eval/mpe_table.py --runs "$root" --thresholds calibrated --out "$out/mpe_table"
   fi
   python eval/cost.py --runs "$root" --out "$out/cost"

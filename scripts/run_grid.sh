@@ -81,10 +81,8 @@ if [[ $variant == paper ]]; then
     case $env in
       # The paper gives no budget here; these are where learning shows on seed 1 (results/paper/README.md).
       navigation|predator_prey)
-        steps=${MPE_STEPS:-200000}; flags="--eval-interval=20000 --epsilon-anneal-steps=50000 --train-every-episodes=1"
-        # mpe2 steps some 200 envs/s: 44 settings x 256 validation episodes would take over 20 min a run.
-        calibration="--validation-episodes 64" ;;
-      *) flags=""; calibration="" ;;
+        steps=${MPE_STEPS:-200000}; flags="--eval-interval=20000 --epsilon-anneal-steps=50000 --train-every-episodes=1" ;;
+      *) flags="" ;;
     esac
     # A run cut in one sitting may go on in another whose machine has only its checkpoint.pt (some 1 MB,
     # committed), not its replay files (hundreds of MB): it then refills its buffer (test.json says where).
@@ -96,7 +94,7 @@ if [[ $variant == paper ]]; then
     fi
     # A failed run does not stop the grid (the next invocation resumes it), but its map waits for it.
     "${runner[@]}" || continue
-    python eval/calibrate.py --runs "$run_dir" --envs "$env" --schednet-fractions 2 10 $calibration ${CALIBRATE_ARGS:-} \
+    python eval/calibrate.py --runs "$run_dir" --envs "$env" --schednet-fractions 2 10 ${CALIBRATE_ARGS:-} \
       --out "$run_dir/logs/calibration_$env"  # the report's tables are make_figures.sh paper's
     [[ -z $flags ]] || continue  # message loss is tested on the battles (win rates), not the particle worlds
     python eval/robustness.py --runs "$run_dir" --envs "$env" ${ROBUSTNESS_ARGS:-} --out "$run_dir/logs/robustness_$env"

@@ -84,6 +84,12 @@ def test_each_run_is_calibrated_on_validation_battles_and_its_choices_tested_on_
     assert all(a.seed == vbc.TEST_SEED and len(a.delta1) == 1 for a in played) and len(played) <= 2
 
 
+def test_validation_episodes_default_to_the_battles_256_unless_given(runs):
+    run = find_runs(runs)[0]
+    assert calibrate.validation_episodes(run, calibrate.CalibrateArgs(runs=(runs,))) == 256
+    assert calibrate.validation_episodes(run, calibrate.CalibrateArgs(runs=(runs,), validation_episodes=8)) == 8
+
+
 def test_the_chosen_settings_test_figures_are_the_models_on_the_test_battles(runs):
     calibrate.calibrate(calibrate.CalibrateArgs(runs=(runs,), **GRID))
     run = next(r for r in find_runs(runs) if r.method == "vbc_vdn")
@@ -176,6 +182,7 @@ def test_the_particle_worlds_table_takes_vbc_at_its_calibrated_thresholds(tmp_pa
                        eval_episodes=2, test_episodes=8, num_envs=4, batch_size=4, run_dir=root))
     calibrate.calibrate(calibrate.CalibrateArgs(runs=(root,), **GRID))
     (run,) = find_runs(root)
+    assert calibrate.validation_episodes(run, calibrate.CalibrateArgs(runs=(root,))) == 64  # mpe2 is slow
     chosen = json.load(open(os.path.join(run.path, "calibration.json")))["choices"]["paper"]["test"]
     assert {"catches", "catches_se"} <= set(chosen)  # the env's own figures, played at the chosen thresholds
     for thresholds, test in (("own", run.test), ("calibrated", chosen)):
