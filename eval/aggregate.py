@@ -49,6 +49,7 @@ from eval.claims import UNTESTED  # noqa: E402
 from eval.runs import (  # noqa: E402
     METHODS,
     Run,
+    counted,
     end_of_training,
     final_value,
     find_runs,
@@ -217,7 +218,7 @@ def select(args: AggregateArgs) -> Selection:
     thinnest = {env: min(len(by[env, m]) for m in args.methods) for env in kept}
     if max(thinnest.values()) >= MIN_SEEDS:
         for env in [env for env in kept if thinnest[env] < MIN_SEEDS]:
-            notes.append(f"{env} left out: some method has {thinnest[env]} seed{'s' * (thinnest[env] != 1)} there, "
+            notes.append(f"{env} left out: some method has {counted(thinnest[env], 'seed')} there, "
                          f"while other maps have {MIN_SEEDS} of every method")
             kept.remove(env)
         by = {(env, m): rs for (env, m), rs in by.items() if env in kept}
@@ -285,8 +286,8 @@ def markdown(result: dict, args: AggregateArgs) -> str:
     maps = ", ".join(f"{env} ({sel.budgets[env]:,} steps)" for env in sel.maps)
     sources = "; ".join(dict.fromkeys(end_of_training([r for m in sel.methods for r in sel.runs[env, m]], args.last,
                                                       "win_rate", sel.budgets[env]) for env in sel.maps))
-    over = f"{len(sel.maps)} map{'s' * (len(sel.maps) != 1)}"
-    lines = [f"**Over {over}** ({maps}), {sel.seeds} seeds per map and method; each run: {sources}. "
+    lines = [f"**Over {counted(len(sel.maps), 'map')}** ({maps}), {sel.seeds} seeds per map and method; "
+             f"each run: {sources}. "
              f"Point estimates with 95% stratified-bootstrap intervals ({args.reps:,} resamples, seed {args.seed}).",
              ""]
     lines += [f"- {note}" for note in sel.notes] + ([""] if sel.notes else [])

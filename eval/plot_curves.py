@@ -30,7 +30,7 @@ from matplotlib.ticker import EngFormatter  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import aligned, find_runs, group, label, mean_ci, save_figure, write_rows  # noqa: E402
+from eval.runs import aligned, counted, find_runs, group, label, mean_ci, save_figure, write_rows  # noqa: E402
 
 METRIC_TITLES = {"win_rate": "test win rate", "return": "test return", "beta": "beta (communication overhead)",
                  "distance": "average distance to landmarks", "collisions": "collisions per episode",
@@ -106,7 +106,7 @@ def plot(rows: list[dict], metric: str, out: str, confidence: float, smooth: int
             steps = [r["env_steps"] for r in part]
             color = colors.setdefault(method, f"C{len(colors)}")
             ax.plot(steps, [r["mean"] for r in part], color=color,
-                    label=f"{label(method)} ({part[0]['seeds']} seed{'s' if part[0]['seeds'] != 1 else ''})")
+                    label=f"{label(method)} ({counted(part[0]['seeds'], 'seed')})")
             low, high = np.array([r["low"] for r in part]), np.array([r["high"] for r in part])
             if metric in ("win_rate", "beta"):  # a rate's band is drawn inside [0, 1]; the CSV keeps it whole
                 low, high = low.clip(0, 1), high.clip(0, 1)

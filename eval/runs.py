@@ -173,6 +173,11 @@ def label(method: str) -> str:
     return LABELS.get(method, method)
 
 
+def counted(n: int, noun: str) -> str:
+    """'1 seed', '3 seeds': a count and its noun, for titles and notes."""
+    return f"{n} {noun}{'s' * (n != 1)}"
+
+
 # ----------------------------------------------------------------------------- statistics over seeds
 
 def mean_ci(samples: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
