@@ -81,11 +81,16 @@ class CalibrateArgs:
     """summary path without extension (.csv and .md); default <first --runs>/calibration"""
 
 
+def is_battle(env: str) -> bool:
+    """Whether the env is one of the simulator's battles (else a particle world, which nobody wins)."""
+    return scenario_of(env) in envs.combat_names()
+
+
 def validation_episodes(run: Run, args: CalibrateArgs) -> int:
     """--validation-episodes where given, else VALIDATION_EPISODES of the run's kind of env."""
     if args.validation_episodes is not None:
         return args.validation_episodes
-    return VALIDATION_EPISODES["battles" if scenario_of(run.env) in envs.combat_names() else "particle worlds"]
+    return VALIDATION_EPISODES["battles" if is_battle(run.env) else "particle worlds"]
 
 
 def model_of(run: Run) -> str:
@@ -207,8 +212,9 @@ def calibrate(args: CalibrateArgs) -> list[dict]:
             v, t = c["validation"], c["test"]
             summary.append({"env": run.env, "method": run.method, "seed": run.seed, "rule": rule, "budget": c["budget"],
                             "delta1": c["delta1"], "delta2": c["delta2"], "validation_win_rate": v["win_rate"],
-                            "validation_beta": v["beta"], "test_win_rate": t["win_rate"],
-                            "test_win_rate_se": t["win_rate_se"], "test_return": t["return"], "test_beta": t["beta"],
+                            "validation_return": v["return"], "validation_beta": v["beta"],
+                            "test_win_rate": t["win_rate"], "test_win_rate_se": t["win_rate_se"],
+                            "test_return": t["return"], "test_return_se": t["return_se"], "test_beta": t["beta"],
                             "test_beta_se": t["beta_se"]})
             print(f"    {rule:<18} delta1 {c['delta1']:<6g} delta2 {c['delta2']:<8g} "
                   f"validation win {v['win_rate']:6.1%} beta {v['beta']:.4f}  ->  "
@@ -225,26 +231,38 @@ def over_seeds(summary: list[dict]) -> list[dict]:
     rows = []
     for (env, method, rule), runs in groups.items():
         row = {"env": env, "method": method, "rule": rule, "seeds": len(runs)}
-        row.update(vbc.mean_and_se({key: [r[key] for r in runs] for key in ("test_win_rate", "test_beta")}))
+        figures = ("test_win_rate", "test_return", "test_beta")
+        row.update(vbc.mean_and_se({key: [r[key] for r in runs] for key in figures}))
         rows.append(row)
     return rows
 
 
 def markdown(summary: list[dict]) -> str:
-    lines = ["**Over seeds** (means ± standard errors over seeds, on the held-out test battles)", "",
-             "| env | method | rule | seeds | test win rate | test beta |", "|---|---|---|---|---|---|"]
-    for r in over_seeds(summary):
-        lines.append(f"| {r['env']} | {label(r['method'])} | {r['rule']} | {r['seeds']} | {r['test_win_rate']:.1%} ± "
-                     f"{r['test_win_rate_se']:.1%} | {r['test_beta']:.4f} ± {r['test_beta_se']:.4f} |")
-    lines += ["", "**Each run** (validation: the battles the rule chose on; test: the held-out battles, ± the "
-              "standard error over them)", ""]
-    lines += ["| env | method | seed | rule | delta1 | delta2 | validation win rate | validation beta | test win rate "
-              "| test beta |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in summary:
-        lines.append(f"| {r['env']} | {label(r['method'])} | {r['seed']} | {r['rule']} | {r['delta1']:g} | "
-                     f"{r['delta2']:g} | {r['validation_win_rate']:.1%} | {r['validation_beta']:.4f} | "
-                     f"{r['test_win_rate']:.1%} ± {r['test_win_rate_se']:.1%} | {r['test_beta']:.4f} |")
-    return "\n".join(lines) + "\n"
+    """Over seeds, then each run; the battles by win rate, the particle worlds (nobody wins) by return,
+    the figure the rules rank by there."""
+    lines = []
+    kinds = ((True, "win_rate", "win rate", ".1%", "battles"),
+             (False, "return", "return", ".2f", "particle worlds: the mean return per episode, as the rules rank"))
+    for battles, score, name, spec, kind in kinds:
+        rows = [r for r in summary if is_battle(r["env"]) == battles]
+        if not rows:
+            continue
+        lines += [f"**Over seeds, {kind}** (means ± standard errors over seeds, on the held-out test battles)", "",
+                  f"| env | method | rule | seeds | test {name} | test beta |", "|---|---|---|---|---|---|"]
+        for r in over_seeds(rows):
+            lines.append(f"| {r['env']} | {label(r['method'])} | {r['rule']} | {r['seeds']} | "
+                         f"{r[f'test_{score}']:{spec}} ± {r[f'test_{score}_se']:{spec}} | "
+                         f"{r['test_beta']:.4f} ± {r['test_beta_se']:.4f} |")
+        lines += ["", "**Each run** (validation: the battles the rule chose on; test: the held-out battles, ± the "
+                  "standard error over them)", ""]
+        lines += [f"| env | method | seed | rule | delta1 | delta2 | validation {name} | validation beta | test {name} "
+                  "| test beta |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['env']} | {label(r['method'])} | {r['seed']} | {r['rule']} | {r['delta1']:g} | "
+                         f"{r['delta2']:g} | {r[f'validation_{score}']:{spec}} | {r['validation_beta']:.4f} | "
+                         f"{r[f'test_{score}']:{spec}} ± {r[f'test_{score}_se']:{spec}} | {r['test_beta']:.4f} |")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def main() -> None:

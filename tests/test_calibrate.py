@@ -84,6 +84,23 @@ def test_each_run_is_calibrated_on_validation_battles_and_its_choices_tested_on_
     assert all(a.seed == vbc.TEST_SEED and len(a.delta1) == 1 for a in played) and len(played) <= 2
 
 
+def test_the_summary_shows_the_particle_worlds_by_return_as_their_rules_rank():
+    """Nobody wins a particle world: its rows show return (the rules' figure there), the battles' win rate."""
+    def row(env, seed, win_rate, ret):
+        return {"env": env, "method": "vbc_vdn", "seed": seed, "rule": "paper", "budget": None, "delta1": 0.1,
+                "delta2": 1e-3, "validation_win_rate": win_rate, "validation_return": ret, "validation_beta": 0.1,
+                "test_win_rate": win_rate, "test_win_rate_se": 0.01, "test_return": ret, "test_return_se": 1.5,
+                "test_beta": 0.1, "test_beta_se": 0.01}
+
+    text = calibrate.markdown([row("3m", 1, 0.5, 12.0), row("3m", 2, 0.7, 14.0),
+                               row("predator_prey", 1, 0.0, 18.0), row("predator_prey", 2, 0.0, 22.0)])
+    battles, particles = text.split("**Over seeds, particle worlds")
+    assert "| 3m | VBC+VDN | paper | 2 | 60.0% ± 10.0% |" in battles and "predator_prey" not in battles
+    assert "| predator_prey | VBC+VDN | paper | 2 | 20.00 ± 2.00 |" in particles and "3m" not in particles
+    assert "| predator_prey | VBC+VDN | 1 | paper | 0.1 | 0.001 | 18.00 | 0.1000 | 18.00 ± 1.50 |" in particles
+    assert "win rate" not in particles and "%" not in particles
+
+
 def test_validation_episodes_default_to_the_battles_256_unless_given(runs):
     run = find_runs(runs)[0]
     assert calibrate.validation_episodes(run, calibrate.CalibrateArgs(runs=(runs,))) == 256
