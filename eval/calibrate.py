@@ -216,10 +216,11 @@ def calibrate(args: CalibrateArgs) -> list[dict]:
                             "test_win_rate": t["win_rate"], "test_win_rate_se": t["win_rate_se"],
                             "test_return": t["return"], "test_return_se": t["return_se"], "test_beta": t["beta"],
                             "test_beta_se": t["beta_se"]})
+            score, spec = ("win_rate", ".1%") if is_battle(run.env) else ("return", ".2f")
+            name = score.replace("_", " ")
             print(f"    {rule:<18} delta1 {c['delta1']:<6g} delta2 {c['delta2']:<8g} "
-                  f"validation win {v['win_rate']:6.1%} beta {v['beta']:.4f}  ->  "
-                  f"test win {t['win_rate']:6.1%} +- {t['win_rate_se']:.1%}  "
-                  f"beta {t['beta']:.4f}", flush=True)
+                  f"validation {name} {v[score]:>6{spec}} beta {v['beta']:.4f}  ->  "
+                  f"test {name} {t[score]:>6{spec}} +- {t[f'{score}_se']:{spec}}  beta {t['beta']:.4f}", flush=True)
     return summary
 
 
