@@ -242,19 +242,20 @@ def markdown(summary: list[dict]) -> str:
     """Over seeds, then each run; the battles by win rate, the particle worlds (nobody wins) by return,
     the figure the rules rank by there."""
     lines = []
-    kinds = ((True, "win_rate", "win rate", ".1%", "battles"),
-             (False, "return", "return", ".2f", "particle worlds: the mean return per episode, as the rules rank"))
-    for battles, score, name, spec, kind in kinds:
+    kinds = ((True, "win_rate", "win rate", ".1%", "battles", "battles"),
+             (False, "return", "return", ".2f", "particle worlds: the mean return per episode, as the rules rank",
+              "episodes"))
+    for battles, score, name, spec, kind, games in kinds:
         rows = [r for r in summary if is_battle(r["env"]) == battles]
         if not rows:
             continue
-        lines += [f"**Over seeds, {kind}** (means ± standard errors over seeds, on the held-out test battles)", "",
+        lines += [f"**Over seeds, {kind}** (means ± standard errors over seeds, on the held-out test {games})", "",
                   f"| env | method | rule | seeds | test {name} | test beta |", "|---|---|---|---|---|---|"]
         for r in over_seeds(rows):
             lines.append(f"| {r['env']} | {label(r['method'])} | {r['rule']} | {r['seeds']} | "
                          f"{r[f'test_{score}']:{spec}} ± {r[f'test_{score}_se']:{spec}} | "
                          f"{r['test_beta']:.4f} ± {r['test_beta_se']:.4f} |")
-        lines += ["", "**Each run** (validation: the battles the rule chose on; test: the held-out battles, ± the "
+        lines += ["", f"**Each run** (validation: the {games} the rule chose on; test: the held-out {games}, ± the "
                   "standard error over them)", ""]
         lines += [f"| env | method | seed | rule | delta1 | delta2 | validation {name} | validation beta | test {name} "
                   "| test beta |", "|---|---|---|---|---|---|---|---|---|---|"]
