@@ -44,7 +44,6 @@ import tyro  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import envs  # noqa: E402
 from eval.claims import UNTESTED  # noqa: E402
 from eval.runs import (  # noqa: E402
     METHODS,
@@ -53,9 +52,9 @@ from eval.runs import (  # noqa: E402
     end_of_training,
     final_value,
     find_runs,
+    is_battle,
     label,
     save_figure,
-    scenario_of,
     with_thresholds,
     write_rows,
 )
@@ -196,7 +195,7 @@ def select(args: AggregateArgs) -> Selection:
         if getattr(args, name) < low:
             raise ValueError(f"--{name} must be >= {low}, got {getattr(args, name)}")
     found = [r for r in with_thresholds(find_runs(args.runs), args.thresholds) if r.method in args.methods]
-    maps = list(args.envs) or sorted({r.env for r in found if scenario_of(r.env) in envs.combat_names()})
+    maps = list(args.envs) or sorted({r.env for r in found if is_battle(r.env)})
     notes, kept = [], []
     # A grid part-way: a method with no run on these maps yet is left out rather than every map with it.
     absent = [m for m in args.methods if not any(r.method == m and r.env in maps for r in found)]

@@ -42,10 +42,9 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import envs  # noqa: E402
 import vbc  # noqa: E402
 from eval.evaluate import EvalArgs, evaluate_settings  # noqa: E402
-from eval.runs import Run, find_runs, label, scenario_of, write_rows, write_table  # noqa: E402
+from eval.runs import Run, find_runs, is_battle, label, write_rows, write_table  # noqa: E402
 from eval.tradeoff import recommend  # noqa: E402
 
 DELTA1_GRID = (0.01, 0.03, 0.06, 0.1, 0.3, 1.0)
@@ -53,6 +52,9 @@ DELTA2_GRID = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
 # The particle worlds step far slower than the battles (results/paper/README.md): fewer validation episodes.
 VALIDATION_EPISODES = {"battles": 256, "particle worlds": 64}
 FIGURES = ("win_rate", "win_rate_se", "return", "return_se", "beta", "beta_se", "episode_length")
+# What the summary shows of a setting, by is_battle: the battles' win rate; the particle worlds' mean
+# return, which the rules rank by there since nobody wins. (figure, its format, what a game is called)
+SCORE = {True: ("win_rate", ".1%", "battles"), False: ("return", ".2f", "episodes")}
 
 
 @dataclass
@@ -79,11 +81,6 @@ class CalibrateArgs:
     """held-out test battles for each chosen setting"""
     out: str | None = None
     """summary path without extension (.csv and .md); default <first --runs>/calibration"""
-
-
-def is_battle(env: str) -> bool:
-    """Whether the env is one of the simulator's battles (else a particle world, which nobody wins)."""
-    return scenario_of(env) in envs.combat_names()
 
 
 def validation_episodes(run: Run, args: CalibrateArgs) -> int:
@@ -216,7 +213,7 @@ def calibrate(args: CalibrateArgs) -> list[dict]:
                             "test_win_rate": t["win_rate"], "test_win_rate_se": t["win_rate_se"],
                             "test_return": t["return"], "test_return_se": t["return_se"], "test_beta": t["beta"],
                             "test_beta_se": t["beta_se"]})
-            score, spec = ("win_rate", ".1%") if is_battle(run.env) else ("return", ".2f")
+            score, spec, _ = SCORE[is_battle(run.env)]
             name = score.replace("_", " ")
             print(f"    {rule:<18} delta1 {c['delta1']:<6g} delta2 {c['delta2']:<8g} "
                   f"validation {name} {v[score]:>6{spec}} beta {v['beta']:.4f}  ->  "
@@ -242,13 +239,13 @@ def markdown(summary: list[dict]) -> str:
     """Over seeds, then each run; the battles by win rate, the particle worlds (nobody wins) by return,
     the figure the rules rank by there."""
     lines = []
-    kinds = ((True, "win_rate", "win rate", ".1%", "battles", "battles"),
-             (False, "return", "return", ".2f", "particle worlds: the mean return per episode, as the rules rank",
-              "episodes"))
-    for battles, score, name, spec, kind, games in kinds:
+    kinds = {True: "battles", False: "particle worlds: the mean return per episode, as the rules rank"}
+    for battles, kind in kinds.items():
         rows = [r for r in summary if is_battle(r["env"]) == battles]
         if not rows:
             continue
+        score, spec, games = SCORE[battles]
+        name = score.replace("_", " ")
         lines += [f"**Over seeds, {kind}** (means ± standard errors over seeds, on the held-out test {games})", "",
                   f"| env | method | rule | seeds | test {name} | test beta |", "|---|---|---|---|---|---|"]
         for r in over_seeds(rows):

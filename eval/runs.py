@@ -118,6 +118,11 @@ def scenario_of(key: str) -> str:
     return key.split("[", 1)[0]
 
 
+def is_battle(key: str) -> bool:
+    """Whether an ``env_key`` is one of the simulator's battles (else a particle world, which nobody wins)."""
+    return scenario_of(key) in envs.combat_names()
+
+
 def read_run(path: str) -> Run | None:
     """The run in folder ``path``, or None when it is not a vbc.py run folder."""
     args_path, metrics_path = os.path.join(path, "args.json"), os.path.join(path, "metrics.csv")
