@@ -21,7 +21,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import find_runs, label, scenario_of, summarize, with_thresholds, write_table  # noqa: E402
+from eval.runs import counted, find_runs, label, scenario_of, summarize, with_thresholds, write_table  # noqa: E402
 
 # The paper's Table 2 (beta at the end of training in StarCraft II), as fractions.
 PAPER_BETA: dict[str, dict[str, float]] = {
@@ -91,7 +91,7 @@ def markdown(rows: list[dict]) -> str:
                 cells.append(text)
             lines.append(f"| {label(method)} | " + " | ".join(cells) + " |")
         lines.append("")
-    seeds = ", ".join(f"{r['env']} {label(r['method'])} {r['seeds']} seeds to {r['env_steps']:,} steps"
+    seeds = ", ".join(f"{r['env']} {label(r['method'])} {counted(r['seeds'], 'seed')} to {r['env_steps']:,} steps"
                       for r in rows)
     lines.append(f"Runs: {seeds}.")
     return "\n".join(lines) + "\n"

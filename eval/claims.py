@@ -40,7 +40,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import end_of_training, final_values, find_runs, group, label, with_thresholds, write_table  # noqa: E402
+from eval.runs import counted, end_of_training, final_values, find_runs, group, label, with_thresholds, write_table  # noqa: E402
 
 COMMUNICATING = ("vbc_vdn", "vbc_qmix", "fc", "schednet")
 SILENT = ("vdn", "qmix")
@@ -176,7 +176,7 @@ def markdown(rows: list[dict], args: ClaimsArgs) -> str:
         lines += [f"*{env}* ({env_rows[0]['env_steps']:,} steps; each run: {env_rows[0]['source']})", "",
                   f"| claim | comparison | {what} | p | beta | verdict |", "|---|---|---|---|---|---|"]
         for r in env_rows:
-            comparison = f"{side(r['a'])} vs {side(r['b'])} ({r['seeds_a']} vs {r['seeds_b']} seeds)"
+            comparison = f"{side(r['a'])} vs {side(r['b'])} ({r['seeds_a']} vs {counted(r['seeds_b'], 'seed')})"
             if "ratio" in r:
                 numbers, p = "", ""
                 beta = f"{r['beta_a']:.1%} vs {r['beta_b']:.1%}: {r['ratio']:.1f}x"

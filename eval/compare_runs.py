@@ -31,7 +31,7 @@ from scipy import stats  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import Run, aligned, final_values, find_runs, mean_ci, save_figure, write_table  # noqa: E402
+from eval.runs import Run, aligned, counted, final_values, find_runs, mean_ci, save_figure, write_table  # noqa: E402
 
 
 @dataclass
@@ -101,7 +101,7 @@ def plot(args: CompareArgs, chosen: dict[str, dict[str, list[Run]]]) -> None:
             steps, values = aligned(runs, "win_rate")
             mean, low, high = mean_ci(values)
             top, bottom = axes[0, col], axes[1, col]
-            top.plot(steps, mean, color=colors[name], label=f"{name} ({len(runs)} seeds)")
+            top.plot(steps, mean, color=colors[name], label=f"{name} ({counted(len(runs), 'seed')})")
             top.fill_between(steps, low, high, color=colors[name], alpha=0.2)
             for k, run in enumerate(runs):
                 bottom.plot(run.metrics["wall_time"] / 60, run.metrics["win_rate"], color=colors[name], lw=0.9,

@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import vbc  # noqa: E402
 from eval.claims import welch_p  # noqa: E402
-from eval.runs import METHODS, Run, find_runs, label, save_figure, write_table  # noqa: E402
+from eval.runs import METHODS, Run, counted, find_runs, label, save_figure, write_table  # noqa: E402
 from eval.tradeoff import pareto_front  # noqa: E402
 
 VBC_METHODS = ("vbc_vdn", "vbc_qmix")
@@ -108,7 +108,7 @@ def plot(runs: list[Run], env: str, out: str) -> None:
                 order = np.argsort(beta[front])
                 ax.scatter(beta, win, s=8, color=f"C{i}", alpha=0.35)
                 ax.step(beta[front][order], win[front][order], where="post", color=f"C{i}", alpha=0.7,
-                        label=f"{label(method)} thresholds ({len(grids)} seeds, validation)")
+                        label=f"{label(method)} thresholds ({counted(len(grids), 'seed')}, validation)")
     ax.set_xlabel("beta (communication overhead)")
     ax.set_ylabel("win rate")
     ax.set_xlim(-0.02, 1.02)

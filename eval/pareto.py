@@ -29,7 +29,7 @@ import tyro  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import METHODS, find_runs, label, save_figure, write_rows  # noqa: E402
+from eval.runs import METHODS, counted, find_runs, label, save_figure, write_rows  # noqa: E402
 from eval.tradeoff import pareto_front  # noqa: E402
 
 VBC_METHODS = ("vbc_vdn", "vbc_qmix")
@@ -115,7 +115,7 @@ def plot(rows: list[dict], env: str, out: str) -> None:
         ax.scatter([r["beta"] for r in part], [r["win_rate"] for r in part], s=12, color=color, alpha=0.35)
         front = sorted((r for r in part if r["pareto"]), key=lambda r: r["beta"])
         ax.step([r["beta"] for r in front], [r["win_rate"] for r in front], where="post", color=color,
-                label=f"{label(method)}: Pareto front ({part[0]['seeds']} seeds)")
+                label=f"{label(method)}: Pareto front ({counted(part[0]['seeds'], 'seed')})")
         ax.scatter([r["beta"] for r in front], [r["win_rate"] for r in front], s=28, color=color, zorder=3)
         for r in part:
             if end_name(r):
@@ -149,7 +149,7 @@ def main() -> None:
         for r in rows:
             if r["env"] == env and r["pareto"]:
                 print(f"{env:<12} {label(r['method']):<9} delta1 {r['delta1']:<6g} delta2 {r['delta2']:<8g} "
-                      f"win {r['win_rate']:6.1%}  beta {r['beta']:.4f}  ({r['seeds']} seeds)")
+                      f"win {r['win_rate']:6.1%}  beta {r['beta']:.4f}  ({counted(r['seeds'], 'seed')})")
     write_rows(rows, args.out + ".csv")
     print(f"wrote {args.out}.csv and {args.out}_<env>.png/.svg")
 
