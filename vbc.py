@@ -425,7 +425,17 @@ def resolve_args(args: Args, n_agents: int) -> Args:
         delta2 = args.delta2 if args.delta2 is not None else delta2
     return dataclasses.replace(args, lambda_var=lambda_var, delta1=delta1, delta2=delta2,
                                schednet_k=k if comm.importance else None,
-                               exp_name=args.exp_name or method_name(args.comm, args.mixer))
+                               exp_name=args.exp_name or method_name(args.comm, args.mixer),
+                               env_kwargs=recorded_env_kwargs(args.env, args.env_kwargs))
+
+
+def recorded_env_kwargs(env_name: str, env_kwargs: str) -> str:
+    """The env options a run records: a battle whose units differ between StarCraft II versions
+    names its game version even where it is the default, so that its files keep it."""
+    options = parse_env_kwargs(env_kwargs)
+    if envs.canonical_name(env_name) not in envs.game_version_names() or "game_version" in options:
+        return env_kwargs
+    return json.dumps({**options, "game_version": envs.default_options(env_name)["game_version"]})
 
 
 # ----------------------------------------------------------------------------- replay buffer
@@ -1090,6 +1100,9 @@ def load_checkpoint(path: str) -> dict:
     missing = [k for k in ("env", "dims", "args", "agent", "mixer") if k not in payload]
     if missing:
         raise ValueError(f"checkpoint {path!r} lacks {', '.join(missing)}: not a checkpoint.pt or model.pt of vbc.py")
+    if recorded_env_kwargs(payload["env"], payload["args"]["env_kwargs"]) != payload["args"]["env_kwargs"]:
+        raise ValueError(f"checkpoint {path!r} was written before the game_version env option (its battle ran "
+                         f"StarCraft II 4.10's unit figures); convert it once: {MIGRATE_COMMAND} {path}")
     return payload
 
 

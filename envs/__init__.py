@@ -79,6 +79,12 @@ def terrain_names() -> list[str]:
     return [name for name in combat_names() if get_scenario(name).terrain]
 
 
+def game_version_names() -> list[str]:
+    """The combat scenarios (aliases included) with a unit whose figures differ between StarCraft II
+    versions: where the ``game_version`` option matters (6h_vs_8z's hydralisks)."""
+    return [name for name in combat_names() if get_scenario(name).depends_on_game_version]
+
+
 def canonical_name(name: str) -> str:
     """The env's own name for ``name`` (aliases such as "corridor" resolved); a ValueError if unknown."""
     if ":" in name:  # a user's factory, "package.module:function"

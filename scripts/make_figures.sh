@@ -88,11 +88,11 @@ first_grid() {
 
 tuning() {
   # One seed each, all under SMAClite's clock; those on terrain maps trained before terrain became the
-  # default say terrain=false.
+  # default say terrain=false, and 6h_vs_8z's ran StarCraft II 4.10's hydralisk.
   python eval/plot_curves.py --runs results/tuning/runs --smooth 5 --envs '3s_vs_4z[clock="smaclite"]' \
     '2s3z[clock="smaclite",terrain=false]' 'MMM[clock="smaclite",terrain=false]' '3s5z[clock="smaclite"]' \
-    '6h_vs_8z[clock="smaclite"]' '6z_vs_24zerg[clock="smaclite",terrain=false]' '6z_vs_24zerg[clock="smaclite"]' \
-    '3m[clock="smaclite"]' --out results/tuning/win_rate
+    '6h_vs_8z[clock="smaclite",game_version="4.10"]' '6z_vs_24zerg[clock="smaclite",terrain=false]' \
+    '6z_vs_24zerg[clock="smaclite"]' '3m[clock="smaclite"]' --out results/tuning/win_rate
 }
 
 fidelity_3m() {

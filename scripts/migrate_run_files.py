@@ -7,7 +7,10 @@ checkpoint.pt and model.pt of formats 1-4 become format 5 with their battles unc
 combat defaults they ran under are written into their env options (format 1 had idle agents
 stand, SMAClite's rule, where the default since is StarCraft II's ``auto_acquire``; formats 1
 and 2 had open maps, where the default since is the map's terrain; formats 1-4 had SMAClite's
-clock, where the default since is StarCraft II's ``clock``). A checkpoint that held its replay
+clock, where the default since is StarCraft II's ``clock``). Files of battles with hydralisks
+(6h_vs_8z) written before the ``game_version`` option, of any format, ran StarCraft II 4.10's
+hydralisk and get ``"game_version": "4.10"`` (the default since is 4.6.2's; vbc.py has named the
+version in such runs since, so their args.json is judged alone). A checkpoint that held its replay
 buffer moves it into replay/ beside it. args.json of a combat run gets the clock too (the runs'
 names in eval/runs.py come from it), unless its folder holds a checkpoint.pt or model.pt of
 today's format: a folder without either (runs kept without their models) is taken to be of
@@ -47,6 +50,7 @@ def load_old_file(path: str) -> object:
 
 MODEL_FILES = ("checkpoint.pt", "model.pt")
 SMACLITE_CLOCK = "smaclite"  # the clock of every combat battle before format 5
+GAME_VERSION_BEFORE_OPTION = "4.10"  # the unit figures of every battle before the game_version option
 
 
 def upgraded_env_kwargs(payload: dict) -> str:
@@ -58,18 +62,25 @@ def upgraded_env_kwargs(payload: dict) -> str:
         options.setdefault("terrain", False)
     if payload["format"] <= 4 and payload["env"] in envs.combat_names():
         options.setdefault("clock", SMACLITE_CLOCK)
+    if payload["env"] in envs.game_version_names():
+        options.setdefault("game_version", GAME_VERSION_BEFORE_OPTION)
     return json.dumps(options)
 
 
 def migrate_checkpoint(path: str) -> str | None:
-    """A checkpoint.pt or model.pt as format 5 (in place); what changed, or None if it was current."""
+    """A checkpoint.pt or model.pt of today's format and options (in place); what changed, or None
+    if it was current."""
     payload = load_old_file(path)
     if not isinstance(payload, dict) or payload.get("format") not in range(1, vbc.CHECKPOINT_FORMAT + 1):
         raise ValueError(f"{path!r} is not a checkpoint.pt or model.pt of vbc.py")
-    old_format = payload["format"]
+    old_format, env_kwargs = payload["format"], upgraded_env_kwargs(payload)
     if old_format == vbc.CHECKPOINT_FORMAT:
-        return None
-    payload["args"] = {**payload["args"], "env_kwargs": upgraded_env_kwargs(payload)}
+        if json.loads(env_kwargs) == vbc.parse_env_kwargs(payload["args"]["env_kwargs"]):
+            return None
+        payload["args"] = {**payload["args"], "env_kwargs": env_kwargs}
+        vbc.save_atomically(payload, path)
+        return f"env options {env_kwargs}"
+    payload["args"] = {**payload["args"], "env_kwargs": env_kwargs}
     change = f"format {old_format} -> {vbc.CHECKPOINT_FORMAT}, env options {payload['args']['env_kwargs']}"
     replay_folder = os.path.join(os.path.dirname(path), "replay")
     old_buffer = payload.get("buffer")
@@ -98,9 +109,9 @@ def holds_current_model(folder: str) -> bool:
 
 
 def migrate_args(path: str) -> str | None:
-    """A combat run's args.json with the clock it ran under in its env options (in place, as vbc.py
-    writes it); what changed, or None where there is nothing to write: not a battle, a clock named
-    already, or a folder of a run of today's format."""
+    """A combat run's args.json with the clock and game version it ran under in its env options (in
+    place, as vbc.py writes it); what changed, or None where there is nothing to write: not a battle,
+    or both named already or not needed (a clock for a run of today's format)."""
     with open(path) as f:
         args = json.load(f)
     if not isinstance(args, dict) or "env" not in args:
@@ -108,11 +119,16 @@ def migrate_args(path: str) -> str | None:
     if args["env"] not in envs.combat_names():
         return None
     options = vbc.parse_env_kwargs(args.get("env_kwargs") or "{}")
+    added = {}
     # test_episodes came with format 5: a run that has it ran under its clock option as written,
     # even where its folder keeps no model file (as results/ keeps most seeds).
-    if "clock" in options or "test_episodes" in args or holds_current_model(os.path.dirname(path)):
+    if not ("clock" in options or "test_episodes" in args or holds_current_model(os.path.dirname(path))):
+        added["clock"] = SMACLITE_CLOCK
+    if args["env"] in envs.game_version_names() and "game_version" not in options:
+        added["game_version"] = GAME_VERSION_BEFORE_OPTION
+    if not added:
         return None
-    options["clock"] = SMACLITE_CLOCK
+    options.update(added)
     args["env_kwargs"] = json.dumps(options)
     with open(path + ".tmp", "w") as f:
         json.dump(args, f, indent=2)

@@ -69,6 +69,23 @@ def test_zealot_hit_goes_to_shield_first_then_hp_minus_armor():
     assert not done[0]
 
 
+@pytest.mark.parametrize("game_version, hp", [("4.6.2", 80), ("4.10", 90)])
+def test_zealots_kill_a_hydralisk_of_either_game_version_in_its_number_of_attacks(game_version, hp):
+    # 6h_vs_8z: agents 0-5 are hydralisks (80 hp before balance patch 4.7.1, 90 since; no armor),
+    # enemies 6-13 zealots, 2 hits of 8 an attack: 80 hp falls in 5 attacks, 90 in 6 (the last 10).
+    env = battle("6h_vs_8z", keep=[0, 1, 6], game_version=game_version)
+    env.set_unit(0, 0, x=4.0, y=4.0)
+    env.set_unit(0, 1, x=FAR[0], y=FAR[1])  # alive, so that the battle goes on after hydralisk 0 dies
+    env.set_unit(0, 6, x=4.0 + touching("zealot", "hydralisk"), y=4.0)
+    env.observe()
+    assert figures(env, 0)["hp"] == hp
+    seen = [hp]
+    for _ in range(30):  # 10.7 s: time for 12 attacks
+        act(env)  # the hydralisks stand; the zealot attacks every 0.86 s
+        seen.append(figures(env, 0)["hp"])
+    assert sorted(set(seen), reverse=True) == [max(hp - 16 * k, 0) for k in range(-(-hp // 16) + 1)]
+
+
 def test_armor_never_reduces_a_hit_below_half_a_point():
     env = battle("3s_vs_3z", keep=[0, 3])
     assert env._damage[3, 0] == 8.0  # the zealot's 8 per hit ...

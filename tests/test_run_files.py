@@ -167,6 +167,39 @@ def test_a_battles_args_json_gets_the_clock_it_ran_under_unless_its_run_is_of_to
     assert rewritten == expected
 
 
+def test_hydralisk_runs_from_before_the_game_version_option_get_4_10_and_new_ones_name_theirs(
+        tmp_path, signal_model, monkeypatch):
+    from eval.runs import read_run
+
+    # vbc.py names the game version of every run whose battle depends on it, the default included.
+    assert json.loads(vbc.recorded_env_kwargs("6h_vs_8z", "{}")) == {"game_version": "4.6.2"}
+    assert vbc.recorded_env_kwargs("6h_vs_8z", '{"game_version": "4.10"}') == '{"game_version": "4.10"}'
+    assert vbc.recorded_env_kwargs("3m", "{}") == "{}"  # no hydralisks: the same battle in either version
+    resolved = vbc.resolve_args(vbc.Args(env="6h_vs_8z", comm="none"), n_agents=6)
+    assert json.loads(resolved.env_kwargs) == {"game_version": "4.6.2"}
+    # A run of before: today's format but no game version; its model is refused until converted.
+    payload = torch.load(signal_model, weights_only=True)
+    old_args = write_args(str(tmp_path / "6h_vs_8z__qmix__1__0"), "6h_vs_8z", "{}", today=True)
+    old_model = os.path.join(os.path.dirname(old_args), "model.pt")
+    torch.save({**payload, "env": "6h_vs_8z", "args": {**payload["args"], "env": "6h_vs_8z", "env_kwargs": "{}"}},
+               old_model)
+    with pytest.raises(ValueError, match=r"before the game_version env option .* convert it once: "
+                                         r"python scripts/migrate_run_files.py"):
+        vbc.load_checkpoint(old_model)
+    without_models = write_args(str(tmp_path / "6h_vs_8z__qmix__2__0"), "6h_vs_8z", "{}", today=True)
+    new = write_args(str(tmp_path / "6h_vs_8z__qmix__3__0"), "6h_vs_8z", '{"game_version": "4.6.2"}', today=True)
+    new_text = open(new).read()
+    monkeypatch.setattr(sys, "argv", ["migrate_run_files.py", str(tmp_path)])
+    migrate.main()
+    for path in (old_args, without_models):
+        assert env_options(path) == {"game_version": "4.10"}
+        assert read_run(os.path.dirname(path)).env == '6h_vs_8z[game_version="4.10"]'
+    assert json.loads(vbc.load_checkpoint(old_model)["args"]["env_kwargs"]) == {"game_version": "4.10"}
+    assert migrate.migrate_checkpoint(old_model) is None and migrate.migrate_args(old_args) is None
+    assert open(new).read() == new_text and read_run(os.path.dirname(new)).env == "6h_vs_8z"
+    assert [t.hp for t in envs.make("6h_vs_8z", **env_options(old_args)).unit_types[:6]] == [90] * 6
+
+
 @pytest.mark.parametrize("as_numpy", [False, True])  # format 3 kept tensors; older ones numpy arrays
 def test_a_checkpoint_that_held_its_buffer_gets_replay_files_with_the_same_buffer(tmp_path, as_numpy):
     run_dir = short_run(tmp_path, total_timesteps=200, buffer_size=2)

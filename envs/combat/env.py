@@ -9,6 +9,7 @@ import numpy as np
 from envs.combat import core
 from envs.combat.clock import CLOCKS, get_clock
 from envs.combat.scenarios import Scenario, get_scenario
+from envs.combat.units import DEFAULT_GAME_VERSION, check_game_version
 
 INVALID_ACTION_MODES = ("raise", "stop")
 PARALLEL_MIN_ENVS = 16  # smaller batches run on one core: starting threads would cost more
@@ -60,7 +61,10 @@ class CombatEnv:
     the Faster-speed unit figures; "smaclite", SMAClite's: the figures run for 0.5 s a step, so units
     move and fire 1.4 times as much per step while shields, heals and energy keep their rate; see
     ``envs.combat.clock``. Runs saved before the clock existed ran under "smaclite" and keep it:
-    vbc.py's checkpoint formats 1-4).
+    vbc.py's checkpoint formats 1-4), ``game_version`` (the StarCraft II version whose unit figures
+    the battle has: "4.6.2", SMAC's paper's and the VBC paper's time's, or "4.10", SMAC's today;
+    they differ in the hydralisk's hp, 80 or 90, see ``envs.combat.units``. Runs with hydralisks saved
+    before this option existed ran under "4.10"; vbc.py records the version of every such run).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1 / CLOCKS["sc2"].step_seconds}
@@ -81,9 +85,12 @@ class CombatEnv:
         auto_acquire: bool = True,
         terrain: bool = True,
         clock: str = "sc2",
+        game_version: str = DEFAULT_GAME_VERSION,
     ) -> None:
         self.scenario: Scenario = get_scenario(scenario)
         self.clock = get_clock(clock)
+        check_game_version(game_version)
+        self.game_version = game_version
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if invalid_action not in INVALID_ACTION_MODES:
@@ -107,10 +114,11 @@ class CombatEnv:
         # Frames per real second at Faster speed, what one step of this clock's figures lasts.
         self.metadata = {**self.metadata, "render_fps": 1 / self.clock.step_seconds}
 
-        self.unit_types = sc.ally_types + sc.enemy_types  # one per slot: agents first
+        ally_types, enemy_types = sc.ally_types(game_version), sc.enemy_types(game_version)
+        self.unit_types = ally_types + enemy_types  # one per slot: agents first
         self.n_agents, self.n_enemies = sc.n_agents, sc.n_enemies
         self.n_units = self.n_agents + self.n_enemies
-        has_healer = any(t.is_healer for t in sc.ally_types)
+        has_healer = any(t.is_healer for t in ally_types)
         self.n_actions = core.N_NON_TARGET_ACTIONS + max(self.n_enemies, self.n_agents if has_healer else 0)
         self.width, self.height = map(float, sc.map_size)
         self.pathable = sc.pathing_grid() if self.terrain else np.ones((int(self.height), int(self.width)), dtype=bool)
@@ -121,8 +129,8 @@ class CombatEnv:
 
         # Feature sizes, as SMAC computes them.
         self.n_type_bits = len(sc.unit_type_names)
-        self.ally_shield_bits = int(any(t.shield > 0 for t in sc.ally_types))
-        self.enemy_shield_bits = int(any(t.shield > 0 for t in sc.enemy_types))
+        self.ally_shield_bits = int(any(t.shield > 0 for t in ally_types))
+        self.enemy_shield_bits = int(any(t.shield > 0 for t in enemy_types))
         enemy_feats = 5 + self.enemy_shield_bits + self.n_type_bits
         ally_feats = 5 + self.ally_shield_bits + self.n_type_bits + (self.n_actions if self.obs_last_action else 0)
         own_feats = 1 + self.ally_shield_bits + self.n_type_bits + (self.n_agents if self.obs_agent_id else 0)
@@ -150,7 +158,7 @@ class CombatEnv:
         type_index = {name: i for i, name in enumerate(sc.unit_type_names)}
         self._unit_type_id = np.array([type_index.get(t.name, 0) for t in self.unit_types], dtype=np.int64)
         max_reward = (core.REWARD_KILL * self.n_enemies + core.REWARD_WIN
-                      + sum(t.hp + t.shield for t in sc.enemy_types))
+                      + sum(t.hp + t.shield for t in enemy_types))
         self.reward_scale = 20.0 / max_reward
         self._formation = self._start_formation()
 
@@ -234,8 +242,8 @@ class CombatEnv:
         The enemy grid is the ally grid turned half a circle, so mirrored teams face each other.
         """
         offsets = np.zeros((self.n_units, 2))
-        for first, types, sign in ((0, self.scenario.ally_types, 1.0),
-                                   (self.n_agents, self.scenario.enemy_types, -1.0)):
+        for first, types, sign in ((0, self.unit_types[: self.n_agents], 1.0),
+                                   (self.n_agents, self.unit_types[self.n_agents:], -1.0)):
             n = len(types)
             cols = int(np.ceil(np.sqrt(n)))
             spacing = max(t.size for t in types) + 0.1

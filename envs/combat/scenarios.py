@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.combat.units import UnitType, get_unit_type
+from envs.combat.units import DEFAULT_GAME_VERSION, UnitType, get_unit_type, versioned_unit_names
 
 # Terrain as the pathable cells of each row of the map, y = 0 (south) upwards: one
 # [x_start, x_end) run per row, (0, 0) for a row without any.
@@ -57,13 +57,18 @@ class Scenario:
             grid[y, start:end] = True
         return grid
 
-    @property
-    def ally_types(self) -> list[UnitType]:
-        return [get_unit_type(name) for name, count in self.allies for _ in range(count)]
+    def ally_types(self, game_version: str = DEFAULT_GAME_VERSION) -> list[UnitType]:
+        """The agents' unit types, one per slot, at StarCraft II version ``game_version``."""
+        return [get_unit_type(name, game_version) for name, count in self.allies for _ in range(count)]
+
+    def enemy_types(self, game_version: str = DEFAULT_GAME_VERSION) -> list[UnitType]:
+        """The enemies' unit types, one per slot, at StarCraft II version ``game_version``."""
+        return [get_unit_type(name, game_version) for name, count in self.enemies for _ in range(count)]
 
     @property
-    def enemy_types(self) -> list[UnitType]:
-        return [get_unit_type(name) for name, count in self.enemies for _ in range(count)]
+    def depends_on_game_version(self) -> bool:
+        """Whether a unit of this battle has figures that differ between game versions."""
+        return any(name in versioned_unit_names() for name, _ in (*self.allies, *self.enemies))
 
     @property
     def n_agents(self) -> int:

@@ -1,17 +1,20 @@
 """Unit types of the combat simulator, as data.
 
-Figures follow StarCraft II (Legacy of the Void, the version SMAC runs) as collected by
-SMAClite and Liquipedia. Time is in Faster seconds, as Liquipedia quotes it (one is 1.4 game
-seconds, see ``clock``): figures the game's data gives per game second (heal, energy) are
-converted; the env's clock turns them all into the kernels' game seconds. Distances are in map
-units, ``size`` is the unit's diameter. A unit's weapon ``range`` is measured edge to edge, as in
-the game: a unit can hit a target whose centre is within ``range + own radius + target radius``.
+Figures follow StarCraft II (Legacy of the Void) as collected by SMAClite and Liquipedia, at
+game version 4.6.2 (SC2.4.6.2.69232), which SMAC's paper used and SMAC installed when the VBC
+paper was written; ``VERSION_CHANGES`` holds what 4.10, which SMAC installs today, changed. Time
+is in Faster seconds, as Liquipedia quotes it (one is 1.4 game seconds, see ``clock``): figures
+the game's data gives per game second (heal, energy) are converted; the env's clock turns them
+all into the kernels' game seconds. Distances are in map units, ``size`` is the unit's diameter.
+A unit's weapon ``range`` is measured edge to edge, as in the game: a unit can hit a target
+whose centre is within ``range + own radius + target radius``.
 
 Adding a unit type is adding one entry to ``UNIT_TYPES``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from envs.combat.clock import FASTER
@@ -92,7 +95,7 @@ UNIT_TYPES: dict[str, UnitType] = {
             heal_per_energy=3.0, energy_max=200, energy_start=50, energy_regen=0.5625 * FASTER,
         ),
         UnitType(
-            "hydralisk", hp=90, armor=0, damage=12, cooldown=0.59, range=5, speed=3.15,
+            "hydralisk", hp=80, armor=0, damage=12, cooldown=0.59, range=5, speed=3.15,
             size=1.25, attributes=frozenset({LIGHT, BIOLOGICAL}),
         ),
         UnitType(
@@ -104,9 +107,31 @@ UNIT_TYPES: dict[str, UnitType] = {
 }
 
 
-def get_unit_type(name: str) -> UnitType:
-    """The unit type called ``name``; a ValueError lists the known ones otherwise."""
+# The StarCraft II versions whose figures the simulator has, the default first.
+GAME_VERSIONS = ("4.6.2", "4.10")
+DEFAULT_GAME_VERSION = GAME_VERSIONS[0]
+# Per version, the figures that differ from UNIT_TYPES (4.6.2's), by unit type. Balance patch 4.7.1
+# (November 2018) raised the hydralisk's hp from 80 to 90, the one change to these figures we know of.
+VERSION_CHANGES: dict[str, dict[str, dict[str, float]]] = {"4.6.2": {}, "4.10": {"hydralisk": {"hp": 90.0}}}
+
+
+def check_game_version(game_version: str) -> None:
+    """A ValueError that names the known versions, if ``game_version`` is not one."""
+    if game_version not in GAME_VERSIONS:
+        raise ValueError(f"unknown game_version {game_version!r}; known versions: {', '.join(GAME_VERSIONS)}")
+
+
+def get_unit_type(name: str, game_version: str = DEFAULT_GAME_VERSION) -> UnitType:
+    """The unit type called ``name`` at StarCraft II version ``game_version``; a ValueError lists
+    the known unit types (or versions) otherwise."""
+    check_game_version(game_version)
     try:
-        return UNIT_TYPES[name]
+        unit = UNIT_TYPES[name]
     except KeyError:
         raise ValueError(f"unknown unit type {name!r}; known unit types: {', '.join(UNIT_TYPES)}") from None
+    return dataclasses.replace(unit, **VERSION_CHANGES[game_version].get(name, {}))
+
+
+def versioned_unit_names() -> set[str]:
+    """The unit types whose figures depend on the game version."""
+    return {name for changes in VERSION_CHANGES.values() for name in changes}
