@@ -62,9 +62,10 @@ class CombatEnv:
     move and fire 1.4 times as much per step while shields, heals and energy keep their rate; see
     ``envs.combat.clock``. Runs saved before the clock existed ran under "smaclite" and keep it:
     vbc.py's checkpoint formats 1-4), ``game_version`` (the StarCraft II version whose unit figures
-    the battle has: "4.6.2", SMAC's paper's and the VBC paper's time's, or "4.10", SMAC's today;
-    they differ in the hydralisk's hp, 80 or 90, see ``envs.combat.units``. Runs with hydralisks saved
-    before this option existed ran under "4.10"; vbc.py records the version of every such run).
+    the battle has: "4.6.2", which SMAC's paper used and SMAC installed when the VBC paper was
+    written, or "4.10", which SMAC installs today; they differ in the hydralisk's hp, 80 or 90, see
+    ``envs.combat.units``. Runs with hydralisks saved before this option existed ran under "4.10";
+    vbc.py records the version of every such run).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1 / CLOCKS["sc2"].step_seconds}

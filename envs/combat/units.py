@@ -112,7 +112,7 @@ GAME_VERSIONS = ("4.6.2", "4.10")
 DEFAULT_GAME_VERSION = GAME_VERSIONS[0]
 # Per version, the figures that differ from UNIT_TYPES (4.6.2's), by unit type. Balance patch 4.7.1
 # (November 2018) raised the hydralisk's hp from 80 to 90, the one change to these figures we know of.
-VERSION_CHANGES: dict[str, dict[str, dict[str, float]]] = {"4.6.2": {}, "4.10": {"hydralisk": {"hp": 90.0}}}
+VERSION_CHANGES: dict[str, dict[str, dict[str, float]]] = {"4.6.2": {}, "4.10": {"hydralisk": {"hp": 90}}}
 
 
 def check_game_version(game_version: str) -> None:
