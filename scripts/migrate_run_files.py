@@ -62,9 +62,15 @@ def upgraded_env_kwargs(payload: dict) -> str:
         options.setdefault("terrain", False)
     if payload["format"] <= 4 and payload["env"] in envs.combat_names():
         options.setdefault("clock", SMACLITE_CLOCK)
-    if payload["env"] in envs.game_version_names():
-        options.setdefault("game_version", GAME_VERSION_BEFORE_OPTION)
-    return json.dumps(options)
+    return json.dumps(with_game_version(payload["env"], options))
+
+
+def with_game_version(env: str, options: dict) -> dict:
+    """``options`` with the game version a battle of ``env`` ran under before the option, where it
+    depends on the version and names none (vbc.py names it in every such run since)."""
+    if env in envs.game_version_names():
+        return {**options, "game_version": options.get("game_version", GAME_VERSION_BEFORE_OPTION)}
+    return options
 
 
 def migrate_checkpoint(path: str) -> str | None:
@@ -74,14 +80,14 @@ def migrate_checkpoint(path: str) -> str | None:
     if not isinstance(payload, dict) or payload.get("format") not in range(1, vbc.CHECKPOINT_FORMAT + 1):
         raise ValueError(f"{path!r} is not a checkpoint.pt or model.pt of vbc.py")
     old_format, env_kwargs = payload["format"], upgraded_env_kwargs(payload)
-    if old_format == vbc.CHECKPOINT_FORMAT:
-        if json.loads(env_kwargs) == vbc.parse_env_kwargs(payload["args"]["env_kwargs"]):
-            return None
-        payload["args"] = {**payload["args"], "env_kwargs": env_kwargs}
+    current = old_format == vbc.CHECKPOINT_FORMAT
+    if current and json.loads(env_kwargs) == vbc.parse_env_kwargs(payload["args"]["env_kwargs"]):
+        return None
+    payload["args"] = {**payload["args"], "env_kwargs": env_kwargs}
+    if current:  # only the game version was missing
         vbc.save_atomically(payload, path)
         return f"env options {env_kwargs}"
-    payload["args"] = {**payload["args"], "env_kwargs": env_kwargs}
-    change = f"format {old_format} -> {vbc.CHECKPOINT_FORMAT}, env options {payload['args']['env_kwargs']}"
+    change = f"format {old_format} -> {vbc.CHECKPOINT_FORMAT}, env options {env_kwargs}"
     replay_folder = os.path.join(os.path.dirname(path), "replay")
     old_buffer = payload.get("buffer")
     if old_buffer is not None and "episodes" in old_buffer:  # the buffer itself, not its replay files
@@ -118,17 +124,14 @@ def migrate_args(path: str) -> str | None:
         raise ValueError(f"{path!r} is not the args.json of a vbc.py run")
     if args["env"] not in envs.combat_names():
         return None
-    options = vbc.parse_env_kwargs(args.get("env_kwargs") or "{}")
-    added = {}
+    old_options = vbc.parse_env_kwargs(args.get("env_kwargs") or "{}")
+    options = with_game_version(args["env"], old_options)
     # test_episodes came with format 5: a run that has it ran under its clock option as written,
     # even where its folder keeps no model file (as results/ keeps most seeds).
     if not ("clock" in options or "test_episodes" in args or holds_current_model(os.path.dirname(path))):
-        added["clock"] = SMACLITE_CLOCK
-    if args["env"] in envs.game_version_names() and "game_version" not in options:
-        added["game_version"] = GAME_VERSION_BEFORE_OPTION
-    if not added:
+        options = {**options, "clock": SMACLITE_CLOCK}
+    if options == old_options:
         return None
-    options.update(added)
     args["env_kwargs"] = json.dumps(options)
     with open(path + ".tmp", "w") as f:
         json.dump(args, f, indent=2)

@@ -9,7 +9,7 @@ import numpy as np
 from envs.combat import core
 from envs.combat.clock import CLOCKS, get_clock
 from envs.combat.scenarios import Scenario, get_scenario
-from envs.combat.units import DEFAULT_GAME_VERSION, check_game_version
+from envs.combat.units import DEFAULT_GAME_VERSION
 
 INVALID_ACTION_MODES = ("raise", "stop")
 PARALLEL_MIN_ENVS = 16  # smaller batches run on one core: starting threads would cost more
@@ -90,8 +90,7 @@ class CombatEnv:
     ) -> None:
         self.scenario: Scenario = get_scenario(scenario)
         self.clock = get_clock(clock)
-        check_game_version(game_version)
-        self.game_version = game_version
+        self.game_version = game_version  # checked where the unit types are made, below
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if invalid_action not in INVALID_ACTION_MODES:
