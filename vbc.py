@@ -429,17 +429,17 @@ def resolve_args(args: Args, n_agents: int) -> Args:
                                env_kwargs=recorded_env_kwargs(args.env, args.env_kwargs))
 
 
-# Options that set a battle's unit figures, and the battles they matter to: a run names them even at
-# their defaults, so that its files keep their figures when a default changes.
-FIGURE_OPTIONS = {"game_version": envs.game_version_names, "unit_figures": envs.unit_figures_names}
+# Options a run names even at their defaults, with the battles they matter to: its files then keep
+# their battle when a default changes.
+RECORDED_OPTIONS = {"unit_figures": envs.unit_figures_names, "layout": envs.layout_names}
 
 
-def recorded_env_kwargs(env_name: str, env_kwargs: str, only: tuple[str, ...] = tuple(FIGURE_OPTIONS)) -> str:
-    """The env options a run records: those given, and each of ``only`` of ``FIGURE_OPTIONS`` that
-    matters to its battle, at its default where none is given."""
+def recorded_env_kwargs(env_name: str, env_kwargs: str) -> str:
+    """The env options a run records: those given, and each of ``RECORDED_OPTIONS`` that matters to its
+    battle, at its default where none is given."""
     options = parse_env_kwargs(env_kwargs)
     name = envs.canonical_name(env_name)
-    missing = [option for option in only if name in FIGURE_OPTIONS[option]() and option not in options]
+    missing = [option for option, names in RECORDED_OPTIONS.items() if option not in options and name in names()]
     if not missing:
         return env_kwargs
     defaults = envs.default_options(env_name)
@@ -1108,11 +1108,13 @@ def load_checkpoint(path: str) -> dict:
     missing = [k for k in ("env", "dims", "args", "agent", "mixer") if k not in payload]
     if missing:
         raise ValueError(f"checkpoint {path!r} lacks {', '.join(missing)}: not a checkpoint.pt or model.pt of vbc.py")
-    # Files from before unit_figures ran its default, the ladder's figures, and still do.
-    if recorded_env_kwargs(payload["env"], payload["args"]["env_kwargs"], ("game_version",)) != \
-            payload["args"]["env_kwargs"]:
-        raise ValueError(f"checkpoint {path!r} was written before the game_version env option (its battle had "
-                         f"90-hp hydralisks, game_version \"4.10\"); convert it once: {MIGRATE_COMMAND} {path}")
+    # Files that leave out an option of RECORDED_OPTIONS their battle depends on ran what came before
+    # SMAC's (the ladder's unit figures, 6h_vs_8z's open map); game_version, retired since, set the
+    # hydralisk's hp.
+    env_kwargs = payload["args"]["env_kwargs"]
+    if recorded_env_kwargs(payload["env"], env_kwargs) != env_kwargs or "game_version" in parse_env_kwargs(env_kwargs):
+        raise ValueError(f"checkpoint {path!r} was written before SMAC's unit figures and layouts became the "
+                         f"defaults; convert it once: {MIGRATE_COMMAND} {path}")
     return payload
 
 

@@ -79,16 +79,16 @@ def terrain_names() -> list[str]:
     return [name for name in combat_names() if get_scenario(name).terrain]
 
 
-def game_version_names() -> list[str]:
-    """The combat scenarios (aliases included) with a unit whose figures differ between StarCraft II
-    versions: where the ``game_version`` option matters (6h_vs_8z's hydralisks)."""
-    return [name for name in combat_names() if get_scenario(name).depends_on_game_version]
-
-
 def unit_figures_names() -> list[str]:
     """The combat scenarios (aliases included) with a unit whose figures differ between the sets of
-    ``unit_figures``, the ladder's and SMAC's: the stalker's, medivac's and hydralisk's battles."""
+    ``unit_figures``, SMAC's and the ladder's: the stalker's, medivac's and hydralisk's battles."""
     return [name for name in combat_names() if get_scenario(name).depends_on_unit_figures]
+
+
+def layout_names() -> list[str]:
+    """The combat scenarios (aliases included) whose layout the ``layout`` option changes: 6h_vs_8z, whose
+    SMAC map is a walled arena where the simulator first had an open map."""
+    return [name for name in combat_names() if get_scenario(name).open_layout]
 
 
 def canonical_name(name: str) -> str:

@@ -9,7 +9,7 @@ The paper claims VBC talks 2-10x less than SchedNet at a similar or better win r
 VBC run's thresholds are chosen on validation battles under the budget beta_S / f (beta_S: the
 SchedNet runs' mean final-test beta on that map; eval/calibrate.py's ``schednet / f`` rules), and
 its final-test win rate is compared with SchedNet's (Welch's t-test over seeds). Writes
-``<out>.csv``/``.md`` (the table) and ``<out>_<env>.png``/``.svg`` (the figure) per env.
+``<out>.csv``/``.md`` (the table) and ``<out>_<env>.png``/``.svg`` (the figure) per env (``eval.runs.file_name``).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import vbc  # noqa: E402
 from eval.claims import welch_p  # noqa: E402
-from eval.runs import METHODS, Run, counted, find_runs, label, save_figure, write_table  # noqa: E402
+from eval.runs import METHODS, Run, counted, file_name, find_runs, label, save_figure, write_table  # noqa: E402
 from eval.tradeoff import pareto_front  # noqa: E402
 
 VBC_METHODS = ("vbc_vdn", "vbc_qmix")
@@ -136,7 +136,7 @@ def main() -> None:
                            "--schednet-fractions 2 10)")
             continue
         rows += table_rows(runs, env)
-        plot(runs, env, f"{args.out}_{env}")
+        plot(runs, env, f"{args.out}_{file_name(env)}")
     text = markdown(rows) if rows else "No map can be compared yet."
     if waiting:
         text += f"\n\nLeft out: {'; '.join(waiting)}.\n"

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import sys
 from dataclasses import dataclass
 
@@ -29,7 +28,7 @@ import tyro  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from eval.runs import METHODS, counted, find_runs, label, save_figure, write_rows  # noqa: E402
+from eval.runs import METHODS, counted, file_name, find_runs, label, save_figure, write_rows  # noqa: E402
 from eval.tradeoff import pareto_front  # noqa: E402
 
 VBC_METHODS = ("vbc_vdn", "vbc_qmix")
@@ -131,11 +130,6 @@ def plot(rows: list[dict], env: str, out: str) -> None:
     ax.set_title(f"{env}: (delta1, delta2) settings, mean over seeds of {'/'.join(map(str, episodes))} validation "
                  "battles each", fontsize=9)
     save_figure(fig, out)
-
-
-def file_name(env: str) -> str:
-    """An env key as part of a file name: options such as [clock="smaclite"] without quotes or brackets."""
-    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", env).strip("_")
 
 
 def main() -> None:

@@ -39,7 +39,7 @@ sys.path.insert(0, REPO)
 import envs  # noqa: E402
 import vbc  # noqa: E402
 from eval.child_process import child_environment  # noqa: E402
-from eval.runs import METHODS, Run, env_key, find_runs  # noqa: E402
+from eval.runs import METHODS, Run, env_key, find_runs, scenario_of  # noqa: E402
 
 
 @dataclass
@@ -200,6 +200,12 @@ def summary(jobs: list[Job], at_once: str, threads: int) -> str:
             f" ({at_once}, {threads} thread(s) each)")
 
 
+def last_speeds(runs: list[Run]) -> list[float]:
+    """The env steps/s each of ``runs`` reported at its last evaluation, where it reported one."""
+    return [r.metrics["steps_per_second"][-1] for r in runs
+            if len(r.metrics.get("steps_per_second", [])) and r.metrics["steps_per_second"][-1] > 0]
+
+
 def print_plan(jobs: list[Job], args: RunnerArgs) -> None:
     """Each run, then per env: the runs to go, their env steps and the hours they take, each run at the
     median env steps/s that the env's runs found here reported at their last evaluation (as they ran:
@@ -214,8 +220,10 @@ def print_plan(jobs: list[Job], args: RunnerArgs) -> None:
         todo = [j for j in jobs if j.run_env == env and j.status != "done"]
         steps = sum(args.total_timesteps - min(existing[j.key].env_steps, args.total_timesteps)
                     if j.key in existing else args.total_timesteps for j in todo)
-        speeds = [r.metrics["steps_per_second"][-1] for r in measured if r.env == env
-                  and len(r.metrics.get("steps_per_second", [])) and r.metrics["steps_per_second"][-1] > 0]
+        speeds, of = last_speeds([r for r in measured if r.env == env]), "runs"
+        if not speeds:  # the same scenario's runs under other options (unit figures, say): about the same cost
+            speeds = last_speeds([r for r in measured if scenario_of(r.env) == scenario_of(env)])
+            of = f"runs of {scenario_of(env)} under other options"
         if not speeds:
             print(f"  {env}: {len(todo)} runs, {steps:,} env steps; no run of it measured a speed here "
                   "(--speed-from names folders that have some)")
@@ -223,7 +231,7 @@ def print_plan(jobs: list[Job], args: RunnerArgs) -> None:
         speed = float(np.median(speeds))
         run_hours = steps / speed / 3600
         print(f"  {env}: {len(todo)} runs, {steps:,} env steps, at {speed:,.0f} env steps/s a run (median of "
-              f"{len(speeds)} runs): {run_hours:.1f} run-hours, {run_hours / min(at_once, max(len(todo), 1)):.1f} h "
+              f"{len(speeds)} {of}): {run_hours:.1f} run-hours, {run_hours / min(at_once, max(len(todo), 1)):.1f} h "
               f"of wall time")
 
 

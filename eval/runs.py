@@ -14,6 +14,7 @@ import functools
 import json
 import math
 import os
+import re
 import sys
 from dataclasses import dataclass, field, replace
 
@@ -109,13 +110,21 @@ def env_key(env: str, env_kwargs: str | None) -> str:
         defaults = envs.default_options(env)
     except ValueError:  # an env this checkout does not know: every option counts
         defaults = {}
-    changed = [f"{k}={json.dumps(v)}" for k, v in sorted(options.items()) if k not in defaults or defaults[k] != v]
+    # Compact JSON: a name without spaces passes through the shell's word lists whole.
+    changed = [f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in sorted(options.items())
+               if k not in defaults or defaults[k] != v]
     return f"{env}[{','.join(changed)}]" if changed else env
 
 
 def scenario_of(key: str) -> str:
     """The env of an ``env_key``, without its options."""
     return key.split("[", 1)[0]
+
+
+def file_name(key: str) -> str:
+    """An ``env_key`` as part of a file name: its options without quotes or brackets, e.g.
+    ``MMM_unit_figures=ladder`` for ``MMM[unit_figures="ladder"]``."""
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", key.replace('"', "")).strip("_")
 
 
 def is_battle(key: str) -> bool:
@@ -386,11 +395,15 @@ def main() -> None:
                                                  "with --present the envs given that have runs")
     parser.add_argument("--runs", action="append", help="a folder holding run folders (repeatable; default runs)")
     parser.add_argument("--present", nargs="+", metavar="ENV", help="print those of these envs that have runs")
+    parser.add_argument("--file-name", metavar="ENV", help="print ENV as part of a file name (file_name)")
     parser.add_argument("env", nargs="?")
     parser.add_argument("method", nargs="?", help=f"one of {', '.join(METHODS)} (or another --exp-name)")
     parser.add_argument("seed", nargs="?", type=int)
     args = parser.parse_args()
     roots = args.runs or ["runs"]
+    if args.file_name:
+        print(file_name(args.file_name))
+        return
     if args.present:
         found = {run.env for run in find_runs(roots)}
         print(" ".join(env for env in args.present if env in found))

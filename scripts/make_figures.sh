@@ -29,7 +29,7 @@ grid() {
   out=${OUT:-results/grid}
   grid_maps=(3m 3s_vs_4z 2s3z)
   # The committed grid ran under SMAClite's clock: its runs' args.json say so, and name them by it.
-  grid_runs=('3m[clock="smaclite"]' '3s_vs_4z[clock="smaclite"]' '2s3z[clock="smaclite"]')
+  grid_runs=('3m[clock="smaclite"]' '3s_vs_4z[clock="smaclite",unit_figures="ladder"]' '2s3z[clock="smaclite",unit_figures="ladder"]')
   read -r -a combat <<< "${COMBAT:-${grid_runs[*]}}"
   mkdir -p "$out"
   curves=(python eval/plot_curves.py $runs --smooth 5 --envs "${combat[@]}")
@@ -40,7 +40,8 @@ grid() {
   python eval/claims.py $runs --envs "${combat[@]}" --out "$out/claims"
   # For scale: what the scripted attack-nearest team wins under the same rules, and under StarCraft
   # II's clock; it needs no runs, so it plays all the grid's maps whatever COMBAT says.
-  python eval/scripted_battles.py --envs "${grid_maps[@]}" --clocks smaclite sc2 --out "$out/scripted_battles"
+  python eval/scripted_battles.py --envs "${grid_maps[@]}" --clocks smaclite sc2 --unit-figures ladder \
+    --out "$out/scripted_battles"
   if [[ ${MPE:-1} == 1 ]]; then
     python eval/plot_curves.py $runs --smooth 5 --envs navigation --metric distance --out "$out/navigation_distance"
     python eval/mpe_table.py $runs --out "$out/mpe_table"
@@ -65,8 +66,9 @@ first_grid() {
   # These battles ran under SMAClite's idle rule and clock and on open maps, the simulator's defaults
   # then; their runs say so in args.json and are named by the options that differ from today's
   # defaults (3m and 3s_vs_4z have no terrain, so nothing to say about it).
-  combat=('3m[auto_acquire=false,clock="smaclite"]' '2s3z[auto_acquire=false,clock="smaclite",terrain=false]'
-          '3s_vs_4z[auto_acquire=false,clock="smaclite"]')
+  combat=('3m[auto_acquire=false,clock="smaclite"]'
+          '2s3z[auto_acquire=false,clock="smaclite",terrain=false,unit_figures="ladder"]'
+          '3s_vs_4z[auto_acquire=false,clock="smaclite",unit_figures="ladder"]')
   curves="python eval/plot_curves.py $runs --smooth 5"
   $curves --envs "${combat[@]}" --out "$out/win_rate"
   $curves --envs "${combat[@]}" --metric return --out "$out/return"
@@ -76,22 +78,27 @@ first_grid() {
   python eval/claims.py $runs --envs "${combat[@]}" --out "$out/claims"  # each of the paper's claims, Welch-tested
   python eval/mpe_table.py $runs --out "$out/mpe_table"
   # What attack-move alone wins, on open maps as the runs above had them ...
-  python eval/scripted_battles.py --no-auto-acquire --no-terrain --clocks smaclite --out "$out/scripted_battles"
+  python eval/scripted_battles.py --no-auto-acquire --no-terrain --clocks smaclite --unit-figures ladder --layout open \
+    --out "$out/scripted_battles"
   # ... and standing still where idle agents fight back (StarCraft II's rule, today's default).
-  python eval/scripted_battles.py --team stop --no-terrain --clocks smaclite --out "$out/stop_battles_auto_acquire"
+  python eval/scripted_battles.py --team stop --no-terrain --clocks smaclite --unit-figures ladder --layout open \
+    --out "$out/stop_battles_auto_acquire"
   # Single trained models: seed 1 of VBC+VDN and VBC+QMIX; 3s5z from its models trained with
   # --train-every-episodes 2 (results/tuning/README.md, "The big maps").
   for env in "${combat[@]}"; do bash scripts/single_model_figures.sh "$env" results/history/first_grid/runs "$out"; done
-  bash scripts/single_model_figures.sh '3s5z[auto_acquire=false,clock="smaclite",terrain=false]' \
+  bash scripts/single_model_figures.sh \
+    '3s5z[auto_acquire=false,clock="smaclite",terrain=false,unit_figures="ladder"]' \
     results/history/first_grid/runs_train_every_2 "$out"
 }
 
 tuning() {
-  # One seed each, all under SMAClite's clock; those on terrain maps trained before terrain became the
-  # default say terrain=false, and 6h_vs_8z's ran StarCraft II 4.10's hydralisk.
-  python eval/plot_curves.py --runs results/tuning/runs --smooth 5 --envs '3s_vs_4z[clock="smaclite"]' \
-    '2s3z[clock="smaclite",terrain=false]' 'MMM[clock="smaclite",terrain=false]' '3s5z[clock="smaclite"]' \
-    '6h_vs_8z[clock="smaclite",game_version="4.10"]' '6z_vs_24zerg[clock="smaclite",terrain=false]' \
+  # One seed each, all under SMAClite's clock and the ladder's unit figures; those on terrain maps trained
+  # before terrain became the default say terrain=false, and 6h_vs_8z's had 90-hp hydralisks.
+  python eval/plot_curves.py --runs results/tuning/runs --smooth 5 --envs \
+    '3s_vs_4z[clock="smaclite",unit_figures="ladder"]' '2s3z[clock="smaclite",terrain=false,unit_figures="ladder"]' \
+    'MMM[clock="smaclite",terrain=false,unit_figures="ladder"]' '3s5z[clock="smaclite",unit_figures="ladder"]' \
+    '6h_vs_8z[clock="smaclite",unit_figures="ladder",unit_overrides={"hydralisk":{"hp":90}}]' \
+    '6z_vs_24zerg[clock="smaclite",terrain=false]' \
     '6z_vs_24zerg[clock="smaclite"]' '3m[clock="smaclite"]' --out results/tuning/win_rate
 }
 
@@ -104,14 +111,14 @@ fidelity_3m() {
   python eval/beta_table.py --runs "$root" --envs 3m --out "$out/beta_table"  # each run's final test
   python eval/claims.py --runs "$root" --envs 3m --out "$out/claims"
   python eval/equal_beta.py --runs "$root" --envs 3m --out "$out/equal_beta"  # needs run_grid.sh's calibration
-  for env_sets in "3m x0 x0.5 x1:$root x2" "2s3z x0 x0.5 x1 x2"; do
+  for env_sets in "3m x0 x0.5 x1:$root x2" "2s3z[unit_figures=\"ladder\"] x0 x0.5 x1 x2"; do
     read -r env sets <<< "$env_sets"
     lambda_sets=()
     for set in $sets; do
       if [[ $set == *:* ]]; then lambda_sets+=("${set%%:*}=${set#*:}"); else lambda_sets+=("$set=results/lambda/runs_$set"); fi
     done
     python eval/sensitivity.py --sets "${lambda_sets[@]}" --reference x1 --method vbc_vdn --envs "$env" \
-      --out "results/lambda/lambda_$env"
+      --out "results/lambda/lambda_${env%%"["*}"
   done
 }
 
@@ -121,7 +128,11 @@ fidelity_3m() {
 paper() {
   root=${RUNS:-results/paper/runs}
   out=${OUT:-results/paper}
-  read -r -a maps <<< "${MAPS:-MMM 2s3z 3s5z 3s_vs_4z 6h_vs_8z 6z_vs_24zerg}"
+  # A map's runs from before SMAC's unit figures, named by the ladder's, stand in for it until its
+  # runs with SMAC's land; then they move to results/history/ (results/paper/README.md).
+  ladder='[unit_figures="ladder"]'
+  default_maps="MMM$ladder 2s3z$ladder 3s_vs_4z$ladder MMM 2s3z 3s5z 3s_vs_4z 6h_vs_8z 6z_vs_24zerg"
+  read -r -a maps <<< "${MAPS:-$default_maps}"
   read -r -a combat <<< "$(python eval/runs.py --runs "$root" --present "${maps[@]}")"
   # What run_grid.sh paper played for each run; the same here, so that only its cached results are read.
   calibration=(--schednet-fractions 2 10 ${CALIBRATE_ARGS:-})
@@ -147,8 +158,9 @@ paper() {
         run=$(python eval/runs.py --runs "$root" "$env" "$method" 1 2> /dev/null) && models+=("$run/model.pt")
       done
       (( ${#models[@]} )) || continue
-      python eval/plot_beta_episode.py --models "${models[@]}" --thresholds calibrated --out "$out/beta_episode_$env"
-      python eval/render_battles.py --model "${models[0]}" --thresholds calibrated --out "$out/battle_$env"
+      name=$(python eval/runs.py --file-name "$env")
+      python eval/plot_beta_episode.py --models "${models[@]}" --thresholds calibrated --out "$out/beta_episode_$name"
+      python eval/render_battles.py --model "${models[0]}" --thresholds calibrated --out "$out/battle_$name"
     done
   fi
   if (( ${#mpe[@]} )); then

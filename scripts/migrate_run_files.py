@@ -7,10 +7,13 @@ checkpoint.pt and model.pt of formats 1-4 become format 5 with their battles unc
 combat defaults they ran under are written into their env options (format 1 had idle agents
 stand, SMAClite's rule, where the default since is StarCraft II's ``auto_acquire``; formats 1
 and 2 had open maps, where the default since is the map's terrain; formats 1-4 had SMAClite's
-clock, where the default since is StarCraft II's ``clock``). Files of battles with hydralisks
-(6h_vs_8z) written before the ``game_version`` option, of any format, had 90-hp hydralisks
-and get ``"game_version": "4.10"`` (the default since is "4.6.2", 80 hp; vbc.py has named the
-version in such runs since, so their args.json is judged alone). A checkpoint that held its replay
+clock, where the default since is StarCraft II's ``clock``). Files of battles whose units differ
+between the sets of unit figures, of any format, that name no set ran the ladder's and get
+``"unit_figures": "ladder"`` (the default since is "smac"; vbc.py has named the set in such runs
+since, so their args.json is judged alone). Of those, files with hydralisks (6h_vs_8z) written
+before the retired ``game_version`` option, or naming its "4.10", had 90-hp hydralisks and get
+``"unit_overrides": {"hydralisk": {"hp": 90}}``; the option itself leaves their files. Files of
+6h_vs_8z that name no layout ran the open map and get ``"layout": "open"``. A checkpoint that held its replay
 buffer moves it into replay/ beside it. args.json of a combat run gets the clock too (the runs'
 names in eval/runs.py come from it), unless its folder holds a checkpoint.pt or model.pt of
 today's format: a folder without either (runs kept without their models) is taken to be of
@@ -35,6 +38,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs  # noqa: E402
 import vbc  # noqa: E402
+from envs.combat import get_scenario  # noqa: E402
 
 # What torch.load may build besides tensors and plain values: numpy arrays, which the replay
 # buffers of the oldest checkpoints hold (torch's documented allowlist for them; no code runs).
@@ -50,7 +54,9 @@ def load_old_file(path: str) -> object:
 
 MODEL_FILES = ("checkpoint.pt", "model.pt")
 SMACLITE_CLOCK = "smaclite"  # the clock of every combat battle before format 5
-GAME_VERSION_BEFORE_OPTION = "4.10"  # the unit figures of every battle before the game_version option
+LADDER_FIGURES = "ladder"  # the unit figures of every battle before SMAC's became the default
+OPEN_LAYOUT = "open"  # 6h_vs_8z's layout before SMAC's became the default
+HYDRALISK_90_HP = {"hp": 90}  # 6h_vs_8z's hydralisks before the game_version option, and under its "4.10"
 
 
 def upgraded_env_kwargs(payload: dict) -> str:
@@ -62,14 +68,26 @@ def upgraded_env_kwargs(payload: dict) -> str:
         options.setdefault("terrain", False)
     if payload["format"] <= 4 and payload["env"] in envs.combat_names():
         options.setdefault("clock", SMACLITE_CLOCK)
-    return json.dumps(with_game_version(payload["env"], options))
+    return json.dumps(with_recorded_options(payload["env"], options))
 
 
-def with_game_version(env: str, options: dict) -> dict:
-    """``options`` with the game version a battle of ``env`` ran under before the option, where it
-    depends on the version and names none (vbc.py names it in every such run since)."""
-    if env in envs.game_version_names():
-        return {**options, "game_version": options.get("game_version", GAME_VERSION_BEFORE_OPTION)}
+def with_recorded_options(env: str, options: dict) -> dict:
+    """``options`` with what a battle of ``env`` ran under where it names no value of an option that
+    vbc.py records in every run it matters to (``vbc.RECORDED_OPTIONS``): the ladder's unit figures,
+    6h_vs_8z's open layout; and without the retired ``game_version``."""
+    options = dict(options)
+    game_version = options.pop("game_version", None)
+    if env in envs.unit_figures_names():
+        if game_version is None and "unit_figures" not in options:
+            game_version = "4.10"  # from before game_version, which was named in every run with hydralisks
+        scenario = get_scenario(env)
+        if game_version == "4.10" and "hydralisk" in (name for name, _ in (*scenario.allies, *scenario.enemies)):
+            overrides = options.get("unit_overrides") or {}
+            hydralisk = {**HYDRALISK_90_HP, **overrides.get("hydralisk", {})}
+            options["unit_overrides"] = {**overrides, "hydralisk": hydralisk}
+        options.setdefault("unit_figures", LADDER_FIGURES)
+    if env in envs.layout_names():
+        options.setdefault("layout", OPEN_LAYOUT)
     return options
 
 
@@ -84,7 +102,7 @@ def migrate_checkpoint(path: str) -> str | None:
     if current and json.loads(env_kwargs) == vbc.parse_env_kwargs(payload["args"]["env_kwargs"]):
         return None
     payload["args"] = {**payload["args"], "env_kwargs": env_kwargs}
-    if current:  # only the game version was missing
+    if current:  # only the env options change
         vbc.save_atomically(payload, path)
         return f"env options {env_kwargs}"
     change = f"format {old_format} -> {vbc.CHECKPOINT_FORMAT}, env options {env_kwargs}"
@@ -115,7 +133,7 @@ def holds_current_model(folder: str) -> bool:
 
 
 def migrate_args(path: str) -> str | None:
-    """A combat run's args.json with the clock and game version it ran under in its env options (in
+    """A combat run's args.json with the clock, unit figures and layout it ran under in its env options (in
     place, as vbc.py writes it); what changed, or None where there is nothing to write: not a battle,
     or both named already or not needed (a clock for a run of today's format)."""
     with open(path) as f:
@@ -125,7 +143,7 @@ def migrate_args(path: str) -> str | None:
     if args["env"] not in envs.combat_names():
         return None
     old_options = vbc.parse_env_kwargs(args.get("env_kwargs") or "{}")
-    options = with_game_version(args["env"], old_options)
+    options = with_recorded_options(args["env"], old_options)
     # test_episodes came with format 5: a run that has it ran under its clock option as written,
     # even where its folder keeps no model file (as results/ keeps most seeds).
     if not ("clock" in options or "test_episodes" in args or holds_current_model(os.path.dirname(path))):

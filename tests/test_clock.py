@@ -40,15 +40,15 @@ def test_the_smaclite_clock_puts_smaclites_own_figures_into_the_kernels():
     assert stats[by_name["marauder"], core.COOLDOWN_MAX] == 1.07
     medivac = by_name["medivac"]
     assert stats[medivac, core.HEAL_RATE] == 9.0 and stats[medivac, core.ENERGY_REGEN] == 0.5625
-    protoss = CombatEnv("2s3z", clock="smaclite")._stats
+    protoss = CombatEnv("2s3z", clock="smaclite", unit_figures="ladder")._stats  # those runs' figures
     assert protoss[0, core.SPEED] == 4.13 and protoss[0, core.COOLDOWN_MAX] == 1.34  # stalker
     assert protoss[2, core.SPEED] == 3.15 and protoss[2, core.COOLDOWN_MAX] == 0.86  # zealot
     assert CombatEnv("6z_vs_24zerg", clock="smaclite")._stats[6, core.HP_REGEN] == 0.38  # zergling
     assert (core.SHIELD_DELAY, core.SHIELD_REGEN) == (10.0, 2.0)
-    # StarCraft II's: the same figures in game seconds, e.g. a stalker's 4.13 / 1.4 = 2.95 per game second
-    # and 1.34 * 1.4 = 1.876 game seconds between shots (30 loops).
+    # StarCraft II's: figures in game seconds, e.g. SMAC's stalker's 4.13 / 1.4 = 2.95 per game second
+    # and 1.44 game seconds between shots (23 loops), Liberty's own figure.
     sc2 = CombatEnv("2s3z")._stats
-    assert sc2[0, core.SPEED] == pytest.approx(2.95) and sc2[0, core.COOLDOWN_MAX] == pytest.approx(1.876)
+    assert sc2[0, core.SPEED] == pytest.approx(2.95) and sc2[0, core.COOLDOWN_MAX] == pytest.approx(1.44)
 
 
 @pytest.mark.parametrize("clock, stalker, zealot", [
@@ -74,10 +74,10 @@ def test_how_far_a_stalker_and_a_zealot_move_in_one_step(clock, stalker, zealot)
     ("2s3z", "zealot", {"clock": "sc2"}, 8.0, 10),
     # smaclite, 0.86 * 16 = 13.76 loops: loops 0, 14, 28, 42, 56 and 69: 6 attacks, 12 hits.
     ("2s3z", "zealot", {"clock": "smaclite"}, 8.0, 12),
-    # The ladder's stalker shoots 13 every 1.34 s, 30.016 loops: loops 0, 31 and 61; SMAC's (Liberty's)
-    # 10 every 1.03 s, 23.072 loops: loops 0, 24, 47 and 70 (its +4 is against armored units, not zealots).
-    ("3s_vs_4z", "stalker", {}, 13.0, 3),
-    ("3s_vs_4z", "stalker", {"unit_figures": "smac"}, 10.0, 4)])
+    # SMAC's (Liberty's) stalker shoots 10 every 1.44 game s, 23.04 loops: loops 0, 24, 47 and 70 (its
+    # +4 is against armored units, not zealots); the ladder's 13 every 1.34 s, 30.016 loops: 0, 31, 61.
+    ("3s_vs_4z", "stalker", {}, 10.0, 4),
+    ("3s_vs_4z", "stalker", {"unit_figures": "ladder"}, 13.0, 3)])
 def test_an_attackers_hits_in_ten_steps(scenario, attacker, options, per_hit, hits):
     # The first agent of the attacker's type attacks the first enemy, whose shield is so big that it
     # takes every hit whole (shields have no armor); the attacker survives what it takes back.
@@ -134,13 +134,14 @@ def test_a_medivacs_heal_and_energy_per_step(clock):
     assert figures(env, medivac)["energy"] == 50.0 - 1.5 + 0.28125
 
 
-@pytest.mark.parametrize("unit_figures, speed", [("ladder", 3.5), ("smac", 3.85)])
-def test_how_far_a_medivac_flies_in_one_step(unit_figures, speed):
-    # MMM: agent 9 is the medivac. The ladder's flies 2.5 a game second (3.5 at Faster), SMAC's,
-    # Liberty's, 2.75 (3.85): 8 / 22.4 s of it a step. A moving healer keeps pace with its team's
-    # slowest fighter, so the one marine left is made fast enough not to hold it back.
-    env = battle("MMM", keep=[2, 9, 10], unit_figures=unit_figures, unit_overrides={"marine": {"speed": 10.0}})
-    assert env.unit_types[9].name == "medivac"
+@pytest.mark.parametrize("unit_figures, overrides, speed", [
+    # MMM: agent 9 is the medivac. SMAC's, Liberty's, flies 2.75 a game second (3.85 at Faster): 8 / 22.4 s
+    # of it a step. The ladder's flies 3.5, but as SMAClite's healers it keeps pace with its team's
+    # slowest living fighter while it moves: the one marine left, at 3.15, unless that one is faster.
+    ("smac", None, 3.85), ("ladder", None, 3.15), ("ladder", {"marine": {"speed": 10.0}}, 3.5)])
+def test_how_far_a_medivac_flies_in_one_step(unit_figures, overrides, speed):
+    env = battle("MMM", keep=[2, 9, 10], unit_figures=unit_figures, unit_overrides=overrides)
+    assert env.unit_types[9].name == "medivac" and env.unit_types[2].name == "marine"
     env.set_unit(0, 2, x=FAR[0], y=4.0)
     env.set_unit(0, 9, x=4.0, y=4.0)
     env.set_unit(0, 10, x=FAR[0], y=FAR[1])
@@ -174,15 +175,15 @@ def test_zergling_regeneration_per_step(clock, regenerated):
 
 @pytest.mark.parametrize("clock, feature", [
     # A stalker that fired on the step's first loop has 8 loops of its cooldown behind it: sc2,
-    # 1 - 8 / 30.016 (1.34 * 22.4 loops); smaclite, 1 - 8 / 21.44 (1.34 * 16). SMAC's state divides
-    # the game's weapon cooldown in loops by 35 for a stalker: (30 - 8) / 35 = 0.63.
-    ("sc2", 1 - 8 / 30.016),
-    ("smaclite", 1 - 8 / 21.44)])
+    # 1 - 8 / 23.04 (1.44 game s, 16 loops each); smaclite, 1 - 8 / 16.457 (1.44 / 1.4 Faster s at 16).
+    # SMAC's state divides the game's weapon cooldown in loops by 35 for a stalker: (23 - 8) / 35 = 0.43.
+    ("sc2", 1 - 8 / 23.04),
+    ("smaclite", 1 - 8 / (1.44 / 1.4 * 16))])
 def test_the_states_cooldown_feature_is_the_part_of_the_cooldown_left(clock, feature):
     env = battle("3s_vs_4z", keep=[0, 3], clock=clock)
     env.set_unit(0, 0, x=4.0, y=4.0)
     env.set_unit(0, 3, x=9.0, y=4.0)  # in range, out of the zealot's reach for a step
     env.observe()
     _, state, _, _, _, _ = act(env, a0=core.N_NON_TARGET_ACTIONS + 0)
-    assert figures(env, 3)["shield"] == 50.0 - 13.0  # it fired
+    assert figures(env, 3)["shield"] == 50.0 - 10.0  # it fired
     assert state[0, 1] == pytest.approx(feature, rel=1e-6)  # (float32)

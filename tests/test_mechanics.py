@@ -69,11 +69,12 @@ def test_zealot_hit_goes_to_shield_first_then_hp_minus_armor():
     assert not done[0]
 
 
-@pytest.mark.parametrize("game_version, hp", [("4.6.2", 80), ("4.10", 90)])
-def test_zealots_kill_a_hydralisk_of_either_game_version_in_its_number_of_attacks(game_version, hp):
-    # 6h_vs_8z: agents 0-5 are hydralisks (80 hp before balance patch 4.7.1, 90 since; no armor),
-    # enemies 6-13 zealots, 2 hits of 8 an attack: 80 hp falls in 5 attacks, 90 in 6 (the last 10).
-    env = battle("6h_vs_8z", keep=[0, 1, 6], game_version=game_version)
+@pytest.mark.parametrize("overrides, hp", [(None, 80), ({"hydralisk": {"hp": 90}}, 90)])
+def test_zealots_kill_a_hydralisk_of_80_or_90_hp_in_its_number_of_attacks(overrides, hp):
+    # 6h_vs_8z: agents 0-5 are hydralisks (SMAC's 80 hp, the ladder's 90; no armor), enemies 6-13
+    # zealots, 2 hits of 8 an attack: 80 hp falls in 5 attacks, 90 in 6 (the last 10). The ladder's
+    # figures: hydralisks that do not regenerate between the attacks (tests/test_clock.py has that).
+    env = battle("6h_vs_8z", keep=[0, 1, 6], unit_figures="ladder", unit_overrides=overrides)
     env.set_unit(0, 0, x=4.0, y=4.0)
     env.set_unit(0, 1, x=FAR[0], y=FAR[1])  # alive, so that the battle goes on after hydralisk 0 dies
     env.set_unit(0, 6, x=4.0 + touching("zealot", "hydralisk"), y=4.0)
@@ -87,14 +88,14 @@ def test_zealots_kill_a_hydralisk_of_either_game_version_in_its_number_of_attack
 
 
 def test_unit_overrides_change_a_type_for_one_battle_and_name_what_they_may_change():
-    # Liberty's stalker, SMAC's: 10 (+4 armored) every 1.03 s, where the simulator's has 13 (+5) every 1.34 s.
-    liberty = {"stalker": {"damage": 10, "bonus": {"armored": 4}, "cooldown": 1.03}}
-    env = CombatEnv("2s3z", unit_overrides=liberty)
+    # The ladder's stalker: 13 (+5 armored) every 1.34 s, where SMAC's has 10 (+4) every 1.03 s.
+    ladder = {"stalker": {"damage": 13, "bonus": {"armored": 5}, "cooldown": 1.34}}
+    env = CombatEnv("2s3z", unit_overrides=ladder)
     stalker, enemy_stalker = env.unit_types[0], env.unit_types[env.n_agents]
-    assert (stalker.damage, stalker.bonus, stalker.cooldown) == (10, {"armored": 4}, 1.03)
+    assert (stalker.damage, stalker.bonus, stalker.cooldown) == (13, {"armored": 5}, 1.34)
     assert enemy_stalker == stalker  # by type: the enemies' stalkers too
-    assert env._damage[0, env.n_agents] == 14.0  # a stalker hits a stalker (armored) for 10 + 4
-    assert CombatEnv("2s3z").unit_types[0].damage == 13  # the defaults stay
+    assert env._damage[0, env.n_agents] == 18.0  # a stalker hits a stalker (armored) for 13 + 5
+    assert CombatEnv("2s3z").unit_types[0].damage == 10  # the defaults stay
     for overrides, problem in [({"hydra": {"hp": 80}}, "unknown unit type 'hydra'; known unit types: stalker"),
                                ({"stalker": {"life": 80}}, "unknown figure 'life'; figures: hp, armor"),
                                ({"stalker": {"hp": "80"}}, r"\['hp'\] must be a number >= 0"),
@@ -116,17 +117,17 @@ def test_armor_never_reduces_a_hit_below_half_a_point():
 
 
 def test_stalker_deals_bonus_damage_to_armored_targets_and_is_rewarded():
-    # 3s_vs_4z: stalkers against zealots (light): 13 per shot; a stalker (armored) takes 18.
-    assert UNIT_TYPES["stalker"].damage_per_hit(UNIT_TYPES["zealot"]) == 13
-    assert UNIT_TYPES["stalker"].damage_per_hit(UNIT_TYPES["stalker"]) == 18
+    # 3s_vs_4z: stalkers against zealots (light): 10 per shot; a stalker (armored) takes 14.
+    assert UNIT_TYPES["stalker"].damage_per_hit(UNIT_TYPES["zealot"]) == 10
+    assert UNIT_TYPES["stalker"].damage_per_hit(UNIT_TYPES["stalker"]) == 14
     env = battle("3s_vs_4z", keep=[0, 3])
     env.set_unit(0, 0, x=4.0, y=4.0)
     env.set_unit(0, 3, x=9.0, y=4.0)  # in shooting range, out of the zealot's reach for a step
     env.observe()
     _, _, _, reward, _, _ = act(env, a0=core.N_NON_TARGET_ACTIONS + 0)
     zealot = figures(env, 3)
-    assert zealot["shield"] == 50 - 13 and zealot["hp"] == 100
-    assert reward[0] == pytest.approx(13 * env.reward_scale)
+    assert zealot["shield"] == 50 - 10 and zealot["hp"] == 100
+    assert reward[0] == pytest.approx(10 * env.reward_scale)
 
 
 def test_shields_regenerate_only_after_ten_seconds_without_damage():
@@ -161,9 +162,9 @@ def test_weapon_cooldown_limits_the_rate_of_fire():
         env.observe()
         act(env, a0=core.N_NON_TARGET_ACTIONS + 0)
         lost = 150.0 - figures(env, 3)["hp"] - figures(env, 3)["shield"]
-        assert lost in (0.0, 13.0)  # never two shots within one 0.357 s step (cooldown 1.34 s)
+        assert lost in (0.0, 10.0)  # never two shots within one 0.357 s step (cooldown 1.03 s)
         shots += lost > 0
-    # Shots at 0, 1.34, 2.68, ... s: 15 of them start within 20 s.
+    # Shots at 0, 1.03, 2.06, ... s: 20 of them start within 20 s.
     assert shots == int(np.floor(seconds / UNIT_TYPES["stalker"].cooldown)) + 1
 
 
@@ -295,7 +296,28 @@ def test_simple_and_corridor_terrain_cells():
     assert np.flatnonzero(corridor[12] & corridor[13]).tolist() == [11, 12, 13, 14]
     for x, y in ((19.04, 19.12), (27.91, 28.24), (4.47, 4.33)):  # both starts and the attack point
         assert corridor[int(y), int(x)]
-    assert CombatEnv("3s_vs_4z", num_envs=1, terrain=True).pathable.all()  # open in SMAClite too
+    assert CombatEnv("3s_vs_4z", num_envs=1, terrain=True).pathable.all()  # open in SMAC's map file too
+
+
+def test_6h_vs_8z_is_smacs_walled_arena_and_its_open_layout_the_first_map():
+    # SMAC's map file: 152 cells, rows 8-9 and 18-19 at x 10-19, rows 10-17 at x 8-21; the hydralisks
+    # start at (14.60, 9.49), the zealots at (14.41, 16.76), and attack-move to the hydralisks' point.
+    env = CombatEnv("6h_vs_8z", num_envs=64, seed=0)
+    arena = env.pathable
+    assert arena.sum() == 152 and arena[8, 10:20].all() and arena[19, 10:20].all() and arena[10:18, 8:22].all()
+    assert not (arena[8, 9] or arena[8, 20] or arena[10, 7] or arena[10, 22] or arena[7].any() or arena[20].any())
+    assert env.scenario.attack_point == (14.60, 9.49)
+    hydralisks, zealots = env.units[:, :6, [core.X, core.Y]], env.units[:, 6:, [core.X, core.Y]]
+    assert np.abs(hydralisks.mean(axis=(0, 1)) - (14.60, 9.49)).max() < 0.5
+    assert np.abs(zealots.mean(axis=(0, 1)) - (14.41, 16.76)).max() < 0.5
+    assert env._fits(env.units[:, :, [core.X, core.Y]], env._stats[:, core.RADIUS]).all()  # all inside
+    # "open": the open map the simulator had first, teams at (9, 16) and (23, 16); other maps have one layout.
+    first = CombatEnv("6h_vs_8z", num_envs=64, seed=0, layout="open")
+    assert first.pathable.all() and first.scenario.attack_point == (9.0, 16.0)
+    assert np.abs(first.units[:, :6, [core.X, core.Y]].mean(axis=(0, 1)) - (9.0, 16.0)).max() < 0.5
+    assert CombatEnv("2s3z", layout="open").scenario == CombatEnv("2s3z").scenario
+    with pytest.raises(ValueError, match="unknown layout 'walled'; known: smac, open"):
+        CombatEnv("6h_vs_8z", layout="walled")
 
 
 def test_terrain_makes_moves_off_the_pathable_band_unavailable():
@@ -345,7 +367,7 @@ def test_zerglings_come_through_the_corridors_neck_and_nobody_stands_on_a_cliff(
 
 
 def test_units_spawned_onto_cliffs_are_moved_clear():
-    for scenario in ("6z_vs_24zerg", "2s3z", "MMM", "3s5z"):
+    for scenario in ("6z_vs_24zerg", "2s3z", "MMM", "3s5z", "6h_vs_8z"):
         env = CombatEnv(scenario, num_envs=256, seed=1, start_jitter=3.0, terrain=True)
         ground = env._stats[:, core.AIR] == 0
         fits = env._fits(env.units[:, :, [core.X, core.Y]], env._stats[:, core.RADIUS])

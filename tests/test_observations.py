@@ -92,7 +92,7 @@ def test_state_features_and_order():
     state = env.observe()[1][0]
     w = h = 32.0
     # Allies: hp, weapon cooldown (fraction), x, y (from the centre, over the map size), shield.
-    stalker_cooldown = env.clock.duration(1.34)  # its 1.34 s, in the game seconds the kernels count
+    stalker_cooldown = 1.44  # Liberty's 1.44 game seconds (1.03 Faster s), as the kernels count
     cooldown = env.units[0, 0, core.COOLDOWN] / stalker_cooldown
     assert 0 < cooldown < 1
     agent0 = env.units[0, 0]

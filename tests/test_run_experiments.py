@@ -180,7 +180,11 @@ def test_the_dry_run_starts_nothing(fake, capsys):
     assert "3m: 4 runs, 1,200 env steps; no run of it measured a speed here" in out
 
 
-def test_the_dry_run_prints_the_hours_at_the_measured_speed(fake, tmp_path, capsys):
+@pytest.mark.parametrize("env_kwargs, measured", [
+    ("{}", "3 runs"),
+    # Only runs under another option: the scenario's cost is about the same, and the plan says whose it took.
+    ('{"clock": "smaclite"}', "3 runs of 3m under other options")])
+def test_the_dry_run_prints_the_hours_at_the_measured_speed(fake, tmp_path, capsys, env_kwargs, measured):
     runner, calls = fake
     run_experiments.run_grid(runner())  # 4 runs to 300 steps
     calls()
@@ -188,11 +192,12 @@ def test_the_dry_run_prints_the_hours_at_the_measured_speed(fake, tmp_path, caps
     for seed, speed in enumerate((90.0, 100.0, 120.0), start=1):
         folder = speeds / f"3m__qmix__{seed}__0"
         folder.mkdir(parents=True)
-        (folder / "args.json").write_text(json.dumps({"env": "3m", "exp_name": "qmix", "seed": seed}))
+        (folder / "args.json").write_text(json.dumps({"env": "3m", "exp_name": "qmix", "seed": seed,
+                                                      "env_kwargs": env_kwargs}))
         (folder / "metrics.csv").write_text(f"env_steps,steps_per_second\n0,0\n100,{speed}\n")
     run_experiments.run_grid(runner(dry_run=True, total_timesteps=3_600_300, speed_from=(str(speeds),)))
     # 4 runs with 3,600,000 steps to go each, at the median 100 steps/s: 40 run-hours, 20 h two at a time.
-    assert ("3m: 4 runs, 14,400,000 env steps, at 100 env steps/s a run (median of 3 runs): 40.0 run-hours, "
+    assert (f"3m: 4 runs, 14,400,000 env steps, at 100 env steps/s a run (median of {measured}): 40.0 run-hours, "
             "20.0 h of wall time") in capsys.readouterr().out
 
 

@@ -94,10 +94,12 @@ def test_an_older_file_names_the_migration_and_the_migration_keeps_its_battles(t
 
 
 @pytest.mark.parametrize("env, old_format, env_kwargs, expected", [
-    ("2s3z", 2, "{}", {"terrain": False, "clock": "smaclite"}),  # formats 1 and 2 had open maps, 1-4 SMAClite's clock
-    ("2s3z", 1, "{}", {"auto_acquire": False, "terrain": False, "clock": "smaclite"}),
+    # Formats 1 and 2 had open maps, 1-4 SMAClite's clock, and every format before SMAC's unit figures
+    # the ladder's (stalkers: 2s3z's figures differ between the sets, 3m's marines do not).
+    ("2s3z", 2, "{}", {"terrain": False, "clock": "smaclite", "unit_figures": "ladder"}),
+    ("2s3z", 1, "{}", {"auto_acquire": False, "terrain": False, "clock": "smaclite", "unit_figures": "ladder"}),
     ("3m", 2, "{}", {"clock": "smaclite"}),  # an open map anyway: nothing said about terrain
-    ("2s3z", 2, '{"terrain": true}', {"terrain": True, "clock": "smaclite"}),  # a run's own choice stays
+    ("2s3z", 2, '{"terrain": true}', {"terrain": True, "clock": "smaclite", "unit_figures": "ladder"}),  # kept
     ("6z_vs_24zerg", 4, '{"auto_acquire": true, "terrain": false}',
      {"auto_acquire": True, "terrain": False, "clock": "smaclite"}),
     ("signal", 4, "{}", {})])  # not a battle
@@ -167,45 +169,62 @@ def test_a_battles_args_json_gets_the_clock_it_ran_under_unless_its_run_is_of_to
     assert rewritten == expected
 
 
-def test_hydralisk_runs_from_before_the_game_version_option_get_4_10_and_new_ones_name_theirs(
-        tmp_path, signal_model, monkeypatch):
+def test_runs_from_before_smacs_unit_figures_get_the_ladders_and_new_ones_name_theirs(tmp_path, signal_model,
+                                                                                      monkeypatch):
     from eval.runs import env_key as read_run_env
     from eval.runs import read_run
 
-    # vbc.py names the game version of every run whose battle depends on it, the default included.
-    # So does it the set of unit figures, where the battle's units differ between the ladder's and SMAC's.
-    both = {"game_version": "4.6.2", "unit_figures": "ladder"}
-    assert json.loads(vbc.recorded_env_kwargs("6h_vs_8z", "{}")) == both
-    given = '{"game_version": "4.10", "unit_figures": "ladder"}'
+    # vbc.py names the set of unit figures of every run whose battle's units differ between the sets,
+    # and the layout of every 6h_vs_8z run, the defaults included, so that its files keep their battle
+    # when a default changes.
+    smacs = {"unit_figures": "smac", "layout": "smac"}
+    assert json.loads(vbc.recorded_env_kwargs("6h_vs_8z", "{}")) == smacs
+    given = '{"unit_figures": "ladder", "layout": "open"}'
     assert vbc.recorded_env_kwargs("6h_vs_8z", given) == given
     assert json.loads(vbc.recorded_env_kwargs("2s3z", '{"terrain": false}')) == {"terrain": False,
-                                                                                 "unit_figures": "ladder"}
-    assert vbc.recorded_env_kwargs("3m", "{}") == "{}"  # marines only: the same battle under every figure
+                                                                                 "unit_figures": "smac"}
+    assert vbc.recorded_env_kwargs("3m", "{}") == "{}"  # marines only: the same battle under every set
     assert vbc.recorded_env_kwargs("corridor", "{}") == "{}"  # zealots and zerglings, likewise
     resolved = vbc.resolve_args(vbc.Args(env="6h_vs_8z", comm="none"), n_agents=6)
-    assert json.loads(resolved.env_kwargs) == both
+    assert json.loads(resolved.env_kwargs) == smacs
     assert read_run_env("6h_vs_8z", resolved.env_kwargs) == "6h_vs_8z"  # the defaults: named as ever
-    # A run of before: today's format but no game version; its model is refused until converted.
+    # A 6h_vs_8z run from before the game_version option (today's format, no options) had 90-hp
+    # hydralisks and the open map; its model is refused until converted.
     payload = torch.load(signal_model, weights_only=True)
-    old_args = write_args(str(tmp_path / "6h_vs_8z__qmix__1__0"), "6h_vs_8z", "{}", today=True)
-    old_model = os.path.join(os.path.dirname(old_args), "model.pt")
+    oldest = write_args(str(tmp_path / "6h_vs_8z__qmix__1__0"), "6h_vs_8z", "{}", today=True)
+    old_model = os.path.join(os.path.dirname(oldest), "model.pt")
     torch.save({**payload, "env": "6h_vs_8z", "args": {**payload["args"], "env": "6h_vs_8z", "env_kwargs": "{}"}},
                old_model)
-    with pytest.raises(ValueError, match=r"before the game_version env option .* convert it once: "
-                                         r"python scripts/migrate_run_files.py"):
+    with pytest.raises(ValueError, match=r"before SMAC's unit figures and layouts became the defaults; "
+                                         r"convert it once: python scripts/migrate_run_files.py"):
         vbc.load_checkpoint(old_model)
-    without_models = write_args(str(tmp_path / "6h_vs_8z__qmix__2__0"), "6h_vs_8z", "{}", today=True)
-    new = write_args(str(tmp_path / "6h_vs_8z__qmix__3__0"), "6h_vs_8z", '{"game_version": "4.6.2"}', today=True)
+    oldest_without_model = write_args(str(tmp_path / "6h_vs_8z__qmix__2__0"), "6h_vs_8z", "{}", today=True)
+    # Then the retired option's two values (the 80-hp hydralisk, the default, and 90), and a 2s3z run
+    # of before the set was named.
+    hp_80 = write_args(str(tmp_path / "6h_vs_8z__qmix__3__0"), "6h_vs_8z", '{"game_version": "4.6.2"}', today=True)
+    hp_90 = write_args(str(tmp_path / "6h_vs_8z__qmix__4__0"), "6h_vs_8z",
+                       '{"game_version": "4.10", "unit_figures": "ladder"}', today=True)
+    stalkers = write_args(str(tmp_path / "2s3z__qmix__1__0"), "2s3z", "{}", today=True)
+    new = write_args(str(tmp_path / "2s3z__qmix__2__0"), "2s3z", '{"unit_figures": "smac"}', today=True)
     new_text = open(new).read()
     monkeypatch.setattr(sys, "argv", ["migrate_run_files.py", str(tmp_path)])
     migrate.main()
-    for path in (old_args, without_models):
-        assert env_options(path) == {"game_version": "4.10"}
-        assert read_run(os.path.dirname(path)).env == '6h_vs_8z[game_version="4.10"]'
-    assert json.loads(vbc.load_checkpoint(old_model)["args"]["env_kwargs"]) == {"game_version": "4.10"}
-    assert migrate.migrate_checkpoint(old_model) is None and migrate.migrate_args(old_args) is None
-    assert open(new).read() == new_text and read_run(os.path.dirname(new)).env == "6h_vs_8z"
-    assert [t.hp for t in envs.make("6h_vs_8z", **env_options(old_args)).unit_types[:6]] == [90] * 6
+    ladder_90 = {"unit_figures": "ladder", "unit_overrides": {"hydralisk": {"hp": 90}}, "layout": "open"}
+    for path in (oldest, oldest_without_model, hp_90):
+        assert env_options(path) == ladder_90
+        named = '6h_vs_8z[layout="open",unit_figures="ladder",unit_overrides={"hydralisk":{"hp":90}}]'  # one word
+        assert read_run(os.path.dirname(path)).env == named
+    assert json.loads(vbc.load_checkpoint(old_model)["args"]["env_kwargs"]) == ladder_90
+    assert migrate.migrate_checkpoint(old_model) is None and migrate.migrate_args(oldest) is None
+    assert env_options(hp_80) == {"unit_figures": "ladder", "layout": "open"}
+    assert env_options(stalkers) == {"unit_figures": "ladder"}
+    assert read_run(os.path.dirname(stalkers)).env == '2s3z[unit_figures="ladder"]'
+    assert open(new).read() == new_text and read_run(os.path.dirname(new)).env == "2s3z"
+    hydralisks = [t for t in envs.make("6h_vs_8z", **env_options(oldest)).unit_types if t.name == "hydralisk"]
+    assert [(t.hp, t.hp_regen) for t in hydralisks] == [(90, 0.0)] * 6
+    hydralisks = [t for t in envs.make("6h_vs_8z", **env_options(hp_80)).unit_types if t.name == "hydralisk"]
+    assert [(t.hp, t.hp_regen) for t in hydralisks] == [(80, 0.0)] * 6
+    assert envs.make("2s3z", **env_options(stalkers)).unit_types[0].damage == 13
 
 
 @pytest.mark.parametrize("as_numpy", [False, True])  # format 3 kept tensors; older ones numpy arrays

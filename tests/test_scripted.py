@@ -73,8 +73,8 @@ def test_the_reference_figures_say_what_each_map_asks():
     assert 0.1 < mirrored["win_rate"] < 0.7  # a mirror match: won sometimes, lost more often
     assert mirrored["enemies_killed"] > 2.0 and mirrored["enemies"] == 5
     text = markdown([kite_or_lose, mirrored], 64)
-    assert "| 3s_vs_4z | sc2 | any | 0.0% ± 0.0% |" in text and "| 2s3z | sc2 | any |" in text
-    assert "--clocks" not in text and "--game-versions" not in text  # the defaults
+    assert "| 3s_vs_4z | sc2 | smac | 0.0% ± 0.0% |" in text and "| 2s3z | sc2 | smac |" in text
+    assert "--clocks" not in text and "--unit-figures" not in text  # the defaults
 
 
 def test_the_table_plays_each_scenario_under_each_clock_asked_for():
@@ -86,25 +86,17 @@ def test_the_table_plays_each_scenario_under_each_clock_asked_for():
     assert "| 3m | sc2 |" in text and "| 3m | smaclite |" in text and "--clocks sc2 smaclite" in text
 
 
-def test_the_table_plays_6h_vs_8z_under_each_game_version_asked_for():
-    old, new = (play("6h_vs_8z", episodes=64, seed=0, game_version=v) for v in ("4.6.2", "4.10"))
-    assert (old["game_version"], new["game_version"]) == ("4.6.2", "4.10")
-    # 4.10's hydralisks have 90 hp, not 80: the same battles last longer and they take more zealots with them.
-    assert new["episode_length"] > old["episode_length"] and new["enemies_killed"] > old["enemies_killed"]
-    same = play("3m", episodes=16, seed=0, game_version="4.10")
-    assert same["game_version"] == "any"  # no hydralisks: the version changes nothing
-    text = markdown([old, new, same], 64)
-    assert "| 6h_vs_8z | sc2 | 4.10 |" in text and "| 3m | sc2 | any |" in text
-    assert "--game-versions 4.6.2 4.10" in text
-
-
-def test_the_table_plays_smacs_unit_figures_when_asked():
-    ladder, smac = (play("6h_vs_8z", episodes=64, seed=0, unit_figures=f) for f in ("ladder", "smac"))
+def test_the_table_plays_each_set_of_unit_figures_asked_for_where_it_matters():
+    smac, ladder = (play("6h_vs_8z", episodes=64, seed=0, unit_figures=f) for f in ("smac", "ladder"))
+    assert (smac["unit_figures"], ladder["unit_figures"]) == ("smac", "ladder")
     # SMAC's hydralisks regenerate: the same battles last longer and they take more zealots with them.
     assert smac["episode_length"] > ladder["episode_length"] and smac["enemies_killed"] > ladder["enemies_killed"]
-    text = markdown([smac], 64, unit_figures="smac")
-    assert "--unit-figures smac" in text and "with the unit figures of SMAC's maps" in text
-    assert "--unit-figures" not in markdown([ladder], 64)
+    same = play("3m", episodes=16, seed=0, unit_figures="ladder")
+    assert same["unit_figures"] == "any"  # marines only: the sets change nothing
+    text = markdown([smac, ladder, same], 64)
+    assert "| 6h_vs_8z | sc2 | ladder |" in text and "| 3m | sc2 | any |" in text
+    assert "--unit-figures smac ladder" in text
+    assert "--unit-figures" not in markdown([smac], 64)
 
 
 def test_a_team_that_only_stops_wins_only_where_idle_agents_fight_back():

@@ -76,9 +76,10 @@ N_ORDER_FIELDS = 3
 IDLE, MOVE, ATTACK = 0, 1, 2
 # stats[slot, field]
 # AUTO_ACQUIRE > 0: an idle agent fights what comes near (CombatEnv's auto_acquire option).
+# KEEPS_PACE > 0: a healer that, moving, keeps pace with its team's slowest fighter (UnitType.keeps_pace).
 (HP_MAX, SHIELD_MAX, ARMOR, HITS, COOLDOWN_MAX, SPEED, RADIUS, AIR, HEALER, HP_REGEN,
- HEAL_RATE, HEAL_PER_ENERGY, ENERGY_MAX, ENERGY_REGEN, SCAN_RANGE, AUTO_ACQUIRE) = range(16)
-N_STAT_FIELDS = 16
+ HEAL_RATE, HEAL_PER_ENERGY, ENERGY_MAX, ENERGY_REGEN, SCAN_RANGE, AUTO_ACQUIRE, KEEPS_PACE) = range(17)
+N_STAT_FIELDS = 17
 
 
 @njit(cache=True, inline="always")
@@ -236,7 +237,7 @@ def _tick(units, orders, stats, damage, reach, pathable, n_agents, width, height
     n_units = units.shape[0]
     _pick_targets(units, orders, stats, damage, reach, n_agents, attack_x, attack_y)
 
-    # Slowest living fighter of each team: a healer without a target keeps pace with it.
+    # Slowest living fighter of each team, for the healers that keep pace with it when they move.
     slowest_ally, slowest_enemy = np.inf, np.inf
     for u in range(n_units):
         if units[u, HP] > 0.0 and stats[u, HEALER] == 0.0:
@@ -272,7 +273,7 @@ def _tick(units, orders, stats, damage, reach, pathable, n_agents, width, height
         dx, dy = goal_x - units[u, X], goal_y - units[u, Y]
         d = np.sqrt(dx * dx + dy * dy)
         speed = stats[u, SPEED]
-        if stats[u, HEALER] > 0.0 and order == MOVE:
+        if stats[u, KEEPS_PACE] > 0.0 and order == MOVE:
             speed = min(speed, slowest_ally if u < n_agents else slowest_enemy)
         step = min(speed * TICK, d - stop_at)
         if step > 0.0:

@@ -8,8 +8,8 @@ import numpy as np
 
 from envs.combat import core
 from envs.combat.clock import CLOCKS, get_clock
-from envs.combat.scenarios import Scenario, get_scenario
-from envs.combat.units import DEFAULT_GAME_VERSION, DEFAULT_UNIT_FIGURES, UnitOverrides
+from envs.combat.scenarios import DEFAULT_LAYOUT, Scenario, get_scenario
+from envs.combat.units import DEFAULT_UNIT_FIGURES, UnitOverrides
 
 INVALID_ACTION_MODES = ("raise", "stop")
 PARALLEL_MIN_ENVS = 16  # smaller batches run on one core: starting threads would cost more
@@ -61,17 +61,19 @@ class CombatEnv:
     the Faster-speed unit figures; "smaclite", SMAClite's: the figures run for 0.5 s a step, so units
     move and fire 1.4 times as much per step while shields, heals and energy keep their rate; see
     ``envs.combat.clock``. Runs saved before the clock existed ran under "smaclite" and keep it:
-    vbc.py's checkpoint formats 1-4), ``game_version`` (the StarCraft II version whose unit figures
-    the battle has: "4.6.2", the hydralisk's 80 hp of SMAC's maps, or "4.10", the 90 hp the
-    simulator had first; a misnomer, since SMAC's maps have 80 hp at either build, see
-    ``envs.combat.units``. Runs with hydralisks saved before this option existed ran under "4.10";
-    vbc.py records the version of every such run), ``unit_overrides`` (figures to change, by unit
-    type, e.g. ``{"stalker": {"damage": 10, "bonus": {"armored": 4}}}``: an experiment of its own,
-    named by them; see ``envs.combat.units.FIGURES``), ``unit_figures`` ("ladder", the default: the
-    ladder's figures, as SMAClite quotes them; "smac": the units of SMAC's maps, which load the
-    Liberty mod alone, where the stalker hits for 10 (+4 armored) every 1.03 s, the medivac flies at
-    3.85 and the hydralisk regenerates; see results/fidelity_units/README.md. vbc.py records it in
-    every run whose units differ between the two).
+    vbc.py's checkpoint formats 1-4), ``unit_overrides`` (figures to change, by unit
+    type, e.g. ``{"stalker": {"damage": 13, "bonus": {"armored": 5}}}``: an experiment of its own,
+    named by them; see ``envs.combat.units.FIGURES``), ``unit_figures`` ("smac", the default: the
+    units of SMAC's maps, which load the Liberty mod alone; "ladder": the figures the simulator had
+    first, the ladder's as SMAClite quotes them, where the stalker hits for 13 (+5 armored) every
+    1.34 s, the medivac flies at 3.5 and keeps pace with its team's slowest fighter (SMAClite's
+    rule) and the hydralisk does not regenerate; see
+    results/fidelity_units/README.md. vbc.py records it in every run whose units differ between the
+    two, and runs of such battles saved before "smac" became the default ran "ladder"), ``layout``
+    ("smac", the default: the map's start points, attack point and terrain as SMAC's map file has
+    them; "open": for 6h_vs_8z, whose map is a small walled arena, the open map with the teams at
+    (9, 16) and (23, 16) that the simulator had first. vbc.py records it in every 6h_vs_8z run, and
+    runs saved before it ran "open").
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1 / CLOCKS["sc2"].step_seconds}
@@ -92,14 +94,14 @@ class CombatEnv:
         auto_acquire: bool = True,
         terrain: bool = True,
         clock: str = "sc2",
-        game_version: str = DEFAULT_GAME_VERSION,
         unit_overrides: UnitOverrides | None = None,
         unit_figures: str = DEFAULT_UNIT_FIGURES,
+        layout: str = DEFAULT_LAYOUT,
     ) -> None:
-        self.scenario: Scenario = get_scenario(scenario)
+        self.scenario: Scenario = get_scenario(scenario).with_layout(layout)
         self.clock = get_clock(clock)
         # Checked where the unit types are made, below.
-        self.game_version, self.unit_overrides, self.unit_figures = game_version, unit_overrides, unit_figures
+        self.unit_overrides, self.unit_figures = unit_overrides, unit_figures
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if invalid_action not in INVALID_ACTION_MODES:
@@ -123,7 +125,7 @@ class CombatEnv:
         # Frames per real second at Faster speed, what one step of this clock's figures lasts.
         self.metadata = {**self.metadata, "render_fps": 1 / self.clock.step_seconds}
 
-        figures = {"game_version": game_version, "overrides": unit_overrides, "unit_figures": unit_figures}
+        figures = {"overrides": unit_overrides, "unit_figures": unit_figures}
         ally_types, enemy_types = sc.ally_types(**figures), sc.enemy_types(**figures)
         self.unit_types = ally_types + enemy_types  # one per slot: agents first
         self.n_agents, self.n_enemies = sc.n_agents, sc.n_enemies
@@ -159,7 +161,7 @@ class CombatEnv:
             s[core.AIR], s[core.HEALER], s[core.HP_REGEN] = t.air, t.is_healer, c.rate(t.hp_regen)
             s[core.HEAL_RATE], s[core.HEAL_PER_ENERGY] = c.data_rate(t.heal_rate), t.heal_per_energy
             s[core.ENERGY_MAX], s[core.ENERGY_REGEN] = t.energy_max, c.data_rate(t.energy_regen)
-            s[core.SCAN_RANGE] = t.scan_range
+            s[core.SCAN_RANGE], s[core.KEEPS_PACE] = t.scan_range, t.keeps_pace
             s[core.AUTO_ACQUIRE] = self.auto_acquire and u < self.n_agents
         is_ally = np.arange(self.n_units) < self.n_agents
         self._damage = np.array([[a.damage_per_hit(b) if is_ally[u] != is_ally[v] else 0.0

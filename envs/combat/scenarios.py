@@ -1,21 +1,25 @@
 """Battle scenarios, as data.
 
 The paper's six StarCraft II micromanagement battles plus small ones for fast tests.
-Episode limits default to the paper's (Table 1 of its appendix). Map size, start points, the
-point the built-in AI attack-moves to and the terrain follow SMAClite's versions of the SMAC
-maps. Terrain is which cells of one map unit ground units may stand on; it applies while the
-env's ``terrain`` option is on (the default; off, every map is an open, bounded rectangle).
+Episode limits default to the paper's (Table 1 of its appendix). Map size, start points and the
+point the built-in AI attack-moves to follow SMAC's map files (their ``Objects``). The terrain is
+SMAClite's where it has the map: 2s3z's, MMM's and 3s5z's band, which the map files' cells
+(``t3CellFlags``) match one for one, and corridor's, about a cell wider than the file's cells;
+6h_vs_8z's arena is its map file's. The small battles are open maps (SMAC's 3m map has 2s3z's
+band). Terrain is which cells of one
+map unit ground units may stand on; it applies while the env's ``terrain`` option is on (the
+default; off, every map is an open, bounded rectangle).
 
 Adding a scenario is adding one entry to ``SCENARIOS``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from envs.combat.units import UnitType, figure_set_unit_names, get_unit_type, versioned_unit_names
+from envs.combat.units import UnitType, figure_set_unit_names, get_unit_type
 
 # Terrain as the pathable cells of each row of the map, y = 0 (south) upwards: one
 # [x_start, x_end) run per row, (0, 0) for a row without any.
@@ -28,6 +32,18 @@ CORRIDOR = ((0, 0), (2, 14), (1, 14), (1, 13), (1, 13), (1, 13), (1, 13), (1, 13
             (1, 14), (2, 15), (11, 26), (12, 27), (13, 28), (13, 29), (12, 30), (11, 31), (11, 31), (11, 31),
             (11, 31), (12, 31), (13, 31), (14, 31), (15, 31), (16, 31), (17, 31), (18, 31), (19, 31), (20, 30),
             (0, 0))
+
+# SMAC's 6h_vs_8z (its map file's t3CellFlags): an octagonal arena of 152 cells walled off in the middle
+# of the map, rows 8-9 and 18-19 at x 10-19 and rows 10-17 at x 8-21; the hydralisks start 1.5 from its
+# south wall, the zealots 7.3 north of them.
+ARENA_6H_VS_8Z = tuple((10, 20) if y in (8, 9, 18, 19) else (8, 22) if 10 <= y < 18 else (0, 0) for y in range(32))
+
+# The env's layout option: "smac", each map's layout as SMAC's map file has it; "open", for the maps
+# whose layout differs from it (Scenario.open_layout), an open map with the teams at (9, 16) and (23, 16)
+# as SMAClite lays its maps out, which the simulator's 6h_vs_8z had first.
+LAYOUTS = ("smac", "open")
+DEFAULT_LAYOUT = LAYOUTS[0]
+OPEN_LAYOUT = {"ally_start": (9.0, 16.0), "enemy_start": (23.0, 16.0), "attack_point": (9.0, 16.0), "terrain": ()}
 
 
 @dataclass(frozen=True)
@@ -44,6 +60,13 @@ class Scenario:
     attack_point: tuple[float, float] = (9.0, 16.0)  # where the enemy attack-moves to
     terrain: tuple[tuple[int, int], ...] = ()  # pathable [x_start, x_end) per map row; () = open map
     description: str = ""
+    open_layout: bool = False  # whether the layout option's "open" changes this map (OPEN_LAYOUT)
+
+    def with_layout(self, layout: str) -> Scenario:
+        """This scenario under the env's ``layout`` option; a ValueError names the layouts otherwise."""
+        if layout not in LAYOUTS:
+            raise ValueError(f"unknown layout {layout!r}; known: {', '.join(LAYOUTS)}")
+        return replace(self, **OPEN_LAYOUT) if layout == "open" and self.open_layout else self
 
     def pathing_grid(self) -> np.ndarray:
         """bool [height, width]: cell [y, x] (one map unit square) is pathable; all True without terrain."""
@@ -58,8 +81,8 @@ class Scenario:
         return grid
 
     def ally_types(self, **figures) -> list[UnitType]:
-        """The agents' unit types, one per slot; ``figures``: ``units.get_unit_type``'s game_version,
-        overrides and unit_figures."""
+        """The agents' unit types, one per slot; ``figures``: ``units.get_unit_type``'s overrides and
+        unit_figures."""
         return [get_unit_type(name, **figures) for name, count in self.allies for _ in range(count)]
 
     def enemy_types(self, **figures) -> list[UnitType]:
@@ -70,11 +93,6 @@ class Scenario:
     def depends_on_unit_figures(self) -> bool:
         """Whether a unit of this battle has figures that differ between the sets of ``unit_figures``."""
         return any(name in figure_set_unit_names() for name, _ in (*self.allies, *self.enemies))
-
-    @property
-    def depends_on_game_version(self) -> bool:
-        """Whether a unit of this battle has figures that differ between game versions."""
-        return any(name in versioned_unit_names() for name, _ in (*self.allies, *self.enemies))
 
     @property
     def n_agents(self) -> int:
@@ -107,12 +125,12 @@ SCENARIOS: dict[str, Scenario] = {
                  description="1 medivac, 2 marauders, 7 marines a side (symmetric)"),
         Scenario("3s5z", (("stalker", 3), ("zealot", 5)), (("stalker", 3), ("zealot", 5)), 150, terrain=SIMPLE_BAND,
                  description="3 stalkers and 5 zealots a side (symmetric)"),
-        # Open maps: SMAClite's 3s_vs_5z, of the same family as these two, has no terrain (and
-        # SMAClite has no 6h_vs_8z, 3m or 2m_vs_1z to take terrain from).
+        # SMAC's 3s_vs_4z is an open map; its 6h_vs_8z's layout is its map file's (ARENA_6H_VS_8Z).
         Scenario("3s_vs_4z", (("stalker", 3),), (("zealot", 4),), 150,
                  description="3 stalkers against 4 zealots: kite or lose"),
-        Scenario("6h_vs_8z", (("hydralisk", 6),), (("zealot", 8),), 200,
-                 description="6 hydralisks against 8 zealots"),
+        Scenario("6h_vs_8z", (("hydralisk", 6),), (("zealot", 8),), 200, ally_start=(14.60, 9.49),
+                 enemy_start=(14.41, 16.76), attack_point=(14.60, 9.49), terrain=ARENA_6H_VS_8Z, open_layout=True,
+                 description="6 hydralisks against 8 zealots in a small walled arena"),
         Scenario("6z_vs_24zerg", (("zealot", 6),), (("zergling", 24),), 200,
                  ally_start=(19.04, 19.12), enemy_start=(27.91, 28.24), attack_point=(4.47, 4.33), terrain=CORRIDOR,
                  description="6 zealots against 24 zerglings (SMAC's 'corridor'; its neck with terrain=True)"),

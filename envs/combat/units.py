@@ -1,10 +1,11 @@
 """Unit types of the combat simulator, as data.
 
-Figures follow StarCraft II's ladder (Legacy of the Void multiplayer) as collected by SMAClite
-and Liquipedia. SMAC's maps load the Liberty mod instead, and three units differ from it: the
-stalker, the medivac's speed and the hydralisk's regeneration (results/fidelity_units/README.md).
-``VERSION_CHANGES`` holds the 90-hp hydralisk of ``game_version="4.10"``. Time
-is in Faster seconds, as Liquipedia quotes it (one is 1.4 game seconds, see ``clock``): figures
+Figures are those of SMAC's maps, which load StarCraft II's Liberty mod alone (the same at builds
+4.6.2 and 4.10): the agents are the maps' own ``*_RL`` units with Liberty's figures, the enemies
+Liberty's stock units (results/fidelity_units/README.md). ``FIGURE_CHANGES["ladder"]`` holds the
+ladder's figures (Legacy of the Void multiplayer, as SMAClite and Liquipedia quote them), which the
+simulator had first: three units differ, the stalker, the medivac's speed and the hydralisk's
+regeneration. Time is in Faster seconds, as Liquipedia quotes it (one is 1.4 game seconds, see ``clock``): figures
 the game's data gives per game second (heal, energy) are converted; the env's clock turns them
 all into the kernels' game seconds. Distances are in map units, ``size`` is the unit's diameter.
 A unit's weapon ``range`` is measured edge to edge, as in the game: a unit can hit a target
@@ -52,6 +53,9 @@ class UnitType:
     energy_start: float = 0.0
     energy_regen: float = 0.0  # energy per second
     scan_range: float = 5.0  # how far the built-in AI looks for targets (SMAClite's default)
+    # A healer that, moving, flies no faster than its team's slowest living fighter: SMAClite's rule
+    # ("healers shouldn't overtake allies"), which StarCraft II does not have; the "ladder" set's.
+    keeps_pace: bool = False
 
     @property
     def radius(self) -> float:
@@ -72,7 +76,8 @@ UNIT_TYPES: dict[str, UnitType] = {
     unit.name: unit
     for unit in (
         UnitType(
-            "stalker", hp=80, shield=80, armor=1, damage=13, bonus={ARMORED: 5}, cooldown=1.34,
+            # Liberty's Particle Disruptors: 10 (+4 armored) every 1.44 game s (1.03 Faster s).
+            "stalker", hp=80, shield=80, armor=1, damage=10, bonus={ARMORED: 4}, cooldown=1.44 / FASTER,
             range=6, speed=4.13, size=1.25, attributes=frozenset({ARMORED, MECHANICAL}),
         ),
         UnitType(
@@ -92,43 +97,37 @@ UNIT_TYPES: dict[str, UnitType] = {
         UnitType(
             # The game's 9 hp and 0.5625 energy per game second: 12.6 and 0.7875 per Faster second
             # (Liquipedia's Medivac: 12.6 hp/s). At 3 hp per energy, healing costs 4.2 energy a second.
-            "medivac", hp=150, armor=1, range=4, speed=3.5, size=1.5,
+            # Liberty's speed, 2.75 a game second (LibertyMulti's is 2.5).
+            "medivac", hp=150, armor=1, range=4, speed=2.75 * FASTER, size=1.5,
             attributes=frozenset({ARMORED, MECHANICAL}), air=True, heal_rate=9.0 * FASTER,
             heal_per_energy=3.0, energy_max=200, energy_start=50, energy_regen=0.5625 * FASTER,
         ),
         UnitType(
+            # SMAC's Hydralisk_RL: 80 hp (the ladder's has 90). Zerg regeneration: 0.38 hp per Faster
+            # second (0.27 per game second).
             "hydralisk", hp=80, armor=0, damage=12, cooldown=0.59, range=5, speed=3.15,
-            size=1.25, attributes=frozenset({LIGHT, BIOLOGICAL}),
+            size=1.25, attributes=frozenset({LIGHT, BIOLOGICAL}), hp_regen=0.38,
         ),
         UnitType(
             "zergling", hp=35, armor=0, damage=5, cooldown=0.497, range=MELEE_RANGE, speed=4.13,
-            # Zerg regeneration: 0.38 hp per Faster second (0.27 per game second).
             size=0.75, attributes=frozenset({LIGHT, BIOLOGICAL}), targets_air=False, hp_regen=0.38,
         ),
     )
 }
 
 
-# The StarCraft II versions whose figures the simulator has, the default first.
-GAME_VERSIONS = ("4.6.2", "4.10")
-DEFAULT_GAME_VERSION = GAME_VERSIONS[0]
-# Per version, the figures that differ from UNIT_TYPES, by unit type. "4.10" is the 90-hp hydralisk
-# the simulator had first (the ladder's, already at 4.5.1). SMAC's maps have 80 hp at either build:
-# they load the Liberty mod, not the ladder's data (results/fidelity_units/README.md).
-VERSION_CHANGES: dict[str, dict[str, dict[str, float]]] = {"4.6.2": {}, "4.10": {"hydralisk": {"hp": 90}}}
-
-# The sets of figures the simulator has, the default first: "ladder", UNIT_TYPES as above (Legacy of
-# the Void multiplayer, as SMAClite and Liquipedia quote it), and "smac", the units of SMAC's maps,
-# which load the Liberty mod alone (the same at builds 4.6.2 and 4.10; results/fidelity_units/).
-UNIT_FIGURES = ("ladder", "smac")
+# The sets of figures the simulator has, the default first: "smac", UNIT_TYPES as above (SMAC's
+# maps), and "ladder", the units the simulator had first (the ladder's figures as SMAClite quotes them,
+# except the hydralisk's 80 hp, and SMAClite's healer that keeps pace). Runs record the set (vbc.py), so
+# their battles outlive a change.
+UNIT_FIGURES = ("smac", "ladder")
 DEFAULT_UNIT_FIGURES = UNIT_FIGURES[0]
 FIGURE_CHANGES: dict[str, dict[str, dict]] = {
-    "ladder": {},
-    "smac": {
-        # Liberty's Particle Disruptors: 10 (+4 armored) every 1.44 game s.
-        "stalker": {"damage": 10, "bonus": {ARMORED: 4}, "cooldown": 1.03},
-        "medivac": {"speed": 3.85},  # Liberty's 2.75 a game second (LibertyMulti's is 2.5)
-        "hydralisk": {"hp_regen": 0.38},  # SMAC's Hydralisk_RL: 80 hp, regenerating like all zerg
+    "smac": {},
+    "ladder": {
+        "stalker": {"damage": 13, "bonus": {ARMORED: 5}, "cooldown": 1.34},
+        "medivac": {"speed": 3.5, "keeps_pace": True},
+        "hydralisk": {"hp_regen": 0.0},
     },
 }
 
@@ -138,12 +137,6 @@ FIGURES = (*(f.name for f in dataclasses.fields(UnitType) if f.type in ("float",
 ATTRIBUTES = (LIGHT, ARMORED, BIOLOGICAL, MECHANICAL)
 
 UnitOverrides = dict[str, dict]  # unit type -> figure -> value (bonus: attribute -> extra damage)
-
-
-def check_game_version(game_version: str) -> None:
-    """A ValueError that names the known versions, if ``game_version`` is not one."""
-    if game_version not in GAME_VERSIONS:
-        raise ValueError(f"unknown game_version {game_version!r}; known versions: {', '.join(GAME_VERSIONS)}")
 
 
 def _check_number(where: str, value: object) -> None:
@@ -176,30 +169,23 @@ def check_unit_overrides(overrides: UnitOverrides | None) -> None:
                 _check_number(f"{where}[{attribute!r}]", amount)
 
 
-def check_unit_figures(unit_figures: str, game_version: str = DEFAULT_GAME_VERSION) -> None:
-    """A ValueError that names the known sets, if ``unit_figures`` is not one (or does not go with
-    ``game_version``)."""
+def check_unit_figures(unit_figures: str) -> None:
+    """A ValueError that names the known sets, if ``unit_figures`` is not one."""
     if unit_figures not in UNIT_FIGURES:
         raise ValueError(f"unknown unit_figures {unit_figures!r}; known: {', '.join(UNIT_FIGURES)}")
-    if unit_figures == "smac" and game_version != DEFAULT_GAME_VERSION:
-        raise ValueError(f"game_version {game_version!r} applies to the ladder's figures only: SMAC's maps "
-                         "have the same units at every build")
 
 
-def get_unit_type(name: str, game_version: str = DEFAULT_GAME_VERSION, overrides: UnitOverrides | None = None,
+def get_unit_type(name: str, overrides: UnitOverrides | None = None,
                   unit_figures: str = DEFAULT_UNIT_FIGURES) -> UnitType:
-    """The unit type called ``name`` in the set ``unit_figures`` at StarCraft II version
-    ``game_version``, with the figures ``overrides`` gives it; a ValueError lists the known unit
-    types (sets, versions) otherwise."""
-    check_game_version(game_version)
-    check_unit_figures(unit_figures, game_version)
+    """The unit type called ``name`` in the set ``unit_figures``, with the figures ``overrides``
+    gives it; a ValueError lists the known unit types (or sets) otherwise."""
+    check_unit_figures(unit_figures)
     check_unit_overrides(overrides)
     try:
         unit = UNIT_TYPES[name]
     except KeyError:
         raise ValueError(f"unknown unit type {name!r}; known unit types: {', '.join(UNIT_TYPES)}") from None
-    changes = {**VERSION_CHANGES[game_version].get(name, {}), **FIGURE_CHANGES[unit_figures].get(name, {}),
-               **(overrides or {}).get(name, {})}
+    changes = {**FIGURE_CHANGES[unit_figures].get(name, {}), **(overrides or {}).get(name, {})}
     return dataclasses.replace(unit, **changes)
 
 
@@ -207,7 +193,3 @@ def figure_set_unit_names() -> set[str]:
     """The unit types whose figures depend on ``unit_figures``."""
     return {name for changes in FIGURE_CHANGES.values() for name in changes}
 
-
-def versioned_unit_names() -> set[str]:
-    """The unit types whose figures depend on the game version."""
-    return {name for changes in VERSION_CHANGES.values() for name in changes}
