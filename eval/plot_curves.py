@@ -111,8 +111,10 @@ def plot(rows: list[dict], metric: str, out: str, confidence: float, smooth: int
             if metric in ("win_rate", "beta"):  # a rate's band is drawn inside [0, 1]; the CSV keeps it whole
                 low, high = low.clip(0, 1), high.clip(0, 1)
             ax.fill_between(steps, low, high, color=color, alpha=0.2, linewidth=0)
-        # A run named by many env options (unit_overrides, say) would run into its neighbours' titles.
-        ax.set_title(textwrap.fill(env, 45), fontsize=12 if len(env) <= 45 else 9)
+        # A run named by many env options (unit_overrides, say) would run into its neighbours' titles:
+        # wrapped between options, at 9 pt 45 characters a line.
+        title = textwrap.fill(env.replace(",", ", "), 45)
+        ax.set_title(title, fontsize=12 if len(env) <= 32 else 9)
         ax.set_xlabel("environment steps")
         ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 200k, 1M: long step counts would overlap
         ax.set_ylabel(METRIC_TITLES.get(metric, metric))

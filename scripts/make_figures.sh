@@ -93,11 +93,11 @@ first_grid() {
 
 tuning() {
   # One seed each, all under SMAClite's clock and the ladder's unit figures; those on terrain maps trained
-  # before terrain became the default say terrain=false, and 6h_vs_8z's had 90-hp hydralisks.
+  # before terrain became the default say terrain=false, and 6h_vs_8z's had the open map and 90-hp hydralisks.
   python eval/plot_curves.py --runs results/tuning/runs --smooth 5 --envs \
     '3s_vs_4z[clock="smaclite",unit_figures="ladder"]' '2s3z[clock="smaclite",terrain=false,unit_figures="ladder"]' \
     'MMM[clock="smaclite",terrain=false,unit_figures="ladder"]' '3s5z[clock="smaclite",unit_figures="ladder"]' \
-    '6h_vs_8z[clock="smaclite",unit_figures="ladder",unit_overrides={"hydralisk":{"hp":90}}]' \
+    '6h_vs_8z[clock="smaclite",layout="open",unit_figures="ladder",unit_overrides={"hydralisk":{"hp":90}}]' \
     '6z_vs_24zerg[clock="smaclite",terrain=false]' \
     '6z_vs_24zerg[clock="smaclite"]' '3m[clock="smaclite"]' --out results/tuning/win_rate
 }
