@@ -8,11 +8,11 @@ Faster time. The kernels count time in game seconds (a tick is one loop, see ``c
 figures are in Faster seconds (``units``), and the clock says how many game seconds one of those
 lasts:
 
-- ``"sc2"`` (the default): StarCraft II's 1.4. A stalker (4.13 per second, 1.34 s between shots)
-  moves 1.475 a step and fires every 3.75 steps.
+- ``"sc2"`` (the default): StarCraft II's 1.4. A stalker (4.13 per second, 1.03 s between shots)
+  moves 1.475 a step and fires every 2.88 steps.
 - ``"smaclite"``: SMAClite's (and JaxMARL's SMAX's) 1: Liquipedia's Faster figures run per game
   second, so units move and fire 1.4 times as much per step as in StarCraft II (2.065, every
-  2.68 steps), while shields, heals and energy, which SMAClite takes from the game's own
+  2.06 steps), while shields, heals and energy, which SMAClite takes from the game's own
   Normal-speed figures, keep their rate per step; relative to the fighting they are 1.4 times
   weaker. Runs made before the clock existed ran under it.
 """

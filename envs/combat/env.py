@@ -67,9 +67,9 @@ class CombatEnv:
     units of SMAC's maps, which load the Liberty mod alone; "ladder": the figures the simulator had
     first, the ladder's as SMAClite quotes them, where the stalker hits for 13 (+5 armored) every
     1.34 s, the medivac flies at 3.5 and keeps pace with its team's slowest fighter (SMAClite's
-    rule) and the hydralisk does not regenerate; see
-    results/fidelity_units/README.md. vbc.py records it in every run whose units differ between the
-    two, and runs of such battles saved before "smac" became the default ran "ladder"), ``layout``
+    rule) and the hydralisk does not regenerate; see results/fidelity_units/README.md. vbc.py
+    records it in every run whose units differ between the two, and runs of such battles saved
+    before "smac" became the default ran "ladder"), ``layout``
     ("smac", the default: the map's start points, attack point and terrain as SMAC's map file has
     them; "open": for 6h_vs_8z, whose map is a small walled arena, the open map with the teams at
     (9, 16) and (23, 16) that the simulator had first. vbc.py records it in every 6h_vs_8z run, and

@@ -6,9 +6,8 @@ point the built-in AI attack-moves to follow SMAC's map files (their ``Objects``
 SMAClite's where it has the map: 2s3z's, MMM's and 3s5z's band, which the map files' cells
 (``t3CellFlags``) match one for one, and corridor's, about a cell wider than the file's cells;
 6h_vs_8z's arena is its map file's. The small battles are open maps (SMAC's 3m map has 2s3z's
-band). Terrain is which cells of one
-map unit ground units may stand on; it applies while the env's ``terrain`` option is on (the
-default; off, every map is an open, bounded rectangle).
+band). Terrain is which cells of one map unit ground units may stand on; it applies while the
+env's ``terrain`` option is on (the default; off, every map is an open, bounded rectangle).
 
 Adding a scenario is adding one entry to ``SCENARIOS``.
 """

@@ -3,11 +3,11 @@
 Figures are those of SMAC's maps, which load StarCraft II's Liberty mod alone (the same at builds
 4.6.2 and 4.10): the agents are the maps' own ``*_RL`` units with Liberty's figures, the enemies
 Liberty's stock units (results/fidelity_units/README.md). ``FIGURE_CHANGES["ladder"]`` holds the
-ladder's figures (Legacy of the Void multiplayer, as SMAClite and Liquipedia quote them), which the
-simulator had first: three units differ, the stalker, the medivac's speed and the hydralisk's
-regeneration. Time is in Faster seconds, as Liquipedia quotes it (one is 1.4 game seconds, see ``clock``): figures
-the game's data gives per game second (heal, energy) are converted; the env's clock turns them
-all into the kernels' game seconds. Distances are in map units, ``size`` is the unit's diameter.
+units the simulator had first, the ladder's figures (Legacy of the Void multiplayer, as SMAClite
+and Liquipedia quote them): the stalker, the medivac and the hydralisk differ. Time is in Faster
+seconds, as Liquipedia quotes it (one is 1.4 game seconds, see ``clock``): figures the game's data
+gives per game second (heal, energy) are converted; the env's clock turns them all into the
+kernels' game seconds. Distances are in map units, ``size`` is the unit's diameter.
 A unit's weapon ``range`` is measured edge to edge, as in the game: a unit can hit a target
 whose centre is within ``range + own radius + target radius``.
 
