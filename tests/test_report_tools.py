@@ -7,6 +7,7 @@ import json
 import math
 import os
 import shutil
+import subprocess
 import sys
 
 import numpy as np
@@ -15,10 +16,13 @@ import pytest
 import vbc
 from eval import aggregate, calibrate, cost, pareto, robustness
 from eval.evaluate import EvalArgs, evaluate_settings
-from eval.runs import METHODS, find_runs
+from eval.runs import METHODS, file_name, find_runs
 from tests.test_calibrate import GRID, runs  # noqa: F401  (VBC+VDN and SchedNet on 3m, 2 seeds, 8 test battles)
 from tests.test_figures import make_run, models  # noqa: F401  (3m VBC and FC models)
 from tests.test_vbc import short_run
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
 
 # ----------------------------------------------------------------------------- robustness
 
@@ -373,3 +377,14 @@ def test_runs_still_training_wait_for_their_final_model(lossy_runs):
     assert {(r["method"], r["seed"]) for r in rows} == {("vbc_vdn", 1), ("schednet", 1), ("schednet", 2)}
     summary = calibrate.calibrate(calibrate.CalibrateArgs(runs=(str(lossy_runs),), **GRID))
     assert {r["seed"] for r in summary} == {1} and not os.path.exists(os.path.join(unfinished.path, "calibration.json"))
+
+
+def test_a_run_name_becomes_a_file_name_without_quotes_or_brackets():
+    # The report's per-map figures (pareto_<map>.png, beta_episode_<map>.png) of maps named by options.
+    assert file_name("MMM") == "MMM"
+    assert file_name('MMM[unit_figures="ladder"]') == "MMM_unit_figures=ladder"
+    assert file_name('6h_vs_8z[layout="open",unit_overrides={"hydralisk":{"hp":90}}]') == \
+        "6h_vs_8z_layout=open_unit_overrides=_hydralisk_hp_90"
+    done = subprocess.run([sys.executable, os.path.join(REPO, "eval", "runs.py"), "--file-name", '2s3z[terrain=false]'],
+                          capture_output=True, text=True)
+    assert done.stdout.strip() == "2s3z_terrain=false"  # what make_figures.sh asks for
