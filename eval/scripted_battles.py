@@ -35,13 +35,16 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs  # noqa: E402
 from envs.combat import PAPER_SCENARIOS, core  # noqa: E402
+from envs.combat.scenarios import LAYOUTS  # noqa: E402
 from envs.combat.scripted import attack_nearest  # noqa: E402
 from envs.combat.units import DEFAULT_UNIT_FIGURES, UNIT_FIGURES  # noqa: E402
 from eval.runs import write_table  # noqa: E402
 
 ClockName = Literal["sc2", "smaclite"]
 FigureSet = Literal["smac", "ladder"]
-assert get_args(FigureSet) == UNIT_FIGURES  # tyro's choices are envs.combat.units' sets
+LayoutName = Literal["smac", "open"]
+# tyro's choices are envs.combat's own sets.
+assert get_args(FigureSet) == UNIT_FIGURES and get_args(LayoutName) == LAYOUTS
 
 
 @dataclass
@@ -56,7 +59,7 @@ class ScriptedArgs:
     """idle agents attack what comes near (StarCraft II's rule, the default); off: they stand (SMAClite's)"""
     terrain: bool = True
     """play on the scenarios' terrain (the pathable cells of the SMAC maps, the default); off: open maps"""
-    layout: Literal["smac", "open"] = "smac"
+    layout: LayoutName = "smac"
     """6h_vs_8z's layout: SMAC's walled arena (the default), or the open map the simulator had first"""
     clocks: tuple[ClockName, ...] = ("sc2",)
     """the clocks to play each scenario under: StarCraft II's (the default) and/or SMAClite's"""

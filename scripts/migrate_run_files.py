@@ -80,8 +80,7 @@ def with_recorded_options(env: str, options: dict) -> dict:
     if env in envs.unit_figures_names():
         if game_version is None and "unit_figures" not in options:
             game_version = "4.10"  # from before game_version, which was named in every run with hydralisks
-        scenario = get_scenario(env)
-        if game_version == "4.10" and "hydralisk" in (name for name, _ in (*scenario.allies, *scenario.enemies)):
+        if game_version == "4.10" and "hydralisk" in get_scenario(env).unit_names:
             overrides = options.get("unit_overrides") or {}
             hydralisk = {**HYDRALISK_90_HP, **overrides.get("hydralisk", {})}
             options["unit_overrides"] = {**overrides, "hydralisk": hydralisk}

@@ -89,9 +89,14 @@ class Scenario:
         return [get_unit_type(name, **figures) for name, count in self.enemies for _ in range(count)]
 
     @property
+    def unit_names(self) -> set[str]:
+        """The unit types that fight in this battle, on either side."""
+        return {name for name, _ in (*self.allies, *self.enemies)}
+
+    @property
     def depends_on_unit_figures(self) -> bool:
         """Whether a unit of this battle has figures that differ between the sets of ``unit_figures``."""
-        return any(name in figure_set_unit_names() for name, _ in (*self.allies, *self.enemies))
+        return bool(self.unit_names & figure_set_unit_names())
 
     @property
     def n_agents(self) -> int:
