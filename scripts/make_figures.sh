@@ -128,10 +128,8 @@ fidelity_3m() {
 paper() {
   root=${RUNS:-results/paper/runs}
   out=${OUT:-results/paper}
-  # A map's runs from before SMAC's unit figures, named by the ladder's, stand in for it until its
-  # runs with SMAC's land; then they move to results/history/paper_ladder/ (results/paper/README.md).
-  ladder='[unit_figures="ladder"]'
-  default_maps="MMM 2s3z 3s_vs_4z$ladder 3s5z 3s_vs_4z 6h_vs_8z 6z_vs_24zerg"
+  # The runs from before SMAC's unit figures, with the ladder's, are in results/history/paper_ladder/.
+  default_maps="MMM 2s3z 3s5z 3s_vs_4z 6h_vs_8z 6z_vs_24zerg"
   read -r -a maps <<< "${MAPS:-$default_maps}"
   read -r -a combat <<< "$(python eval/runs.py --runs "$root" --present "${maps[@]}")"
   # What run_grid.sh paper played for each run; the same here, so that only its cached results are read.
