@@ -17,6 +17,7 @@ import inspect
 from typing import Any
 
 from envs.combat import ALIASES, SCENARIOS, CombatEnv, get_scenario
+from envs.combat.units import UNIT_FIGURES
 from envs.contract import BatchedEnv, WithDerivedInfo, missing_members
 from envs.signal import SignalEnv
 
@@ -81,8 +82,17 @@ def terrain_names() -> list[str]:
 
 def unit_figures_names() -> list[str]:
     """The combat scenarios (aliases included) with a unit whose figures differ between the sets of
-    ``unit_figures``, SMAC's and the ladder's: the stalker's, medivac's and hydralisk's battles."""
+    ``unit_figures``: the battles of stalkers, marauders, medivacs and hydralisks."""
     return [name for name in combat_names() if get_scenario(name).depends_on_unit_figures]
+
+
+def same_battle(name: str, option: str, value: Any, other: Any) -> bool:
+    """Whether two values of env ``name``'s ``option`` play the same battle: equal values, or two sets
+    of ``unit_figures`` that give its units the same figures (6h_vs_8z's under "smac" and "liberty")."""
+    if value == other:
+        return True
+    return (option == "unit_figures" and name in combat_names() and value in UNIT_FIGURES and other in UNIT_FIGURES
+            and get_scenario(name).same_units(value, other))
 
 
 def layout_names() -> list[str]:

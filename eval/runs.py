@@ -102,7 +102,8 @@ def read_metrics(path: str) -> dict[str, np.ndarray]:
 def env_key(env: str, env_kwargs: str | None) -> str:
     """How runs name their env: the env, plus the options it ran with that differ from the env's
     defaults, e.g. ``2s3z[auto_acquire=false]`` (a battle under SMAClite's idle rule) or
-    ``predator_prey[team="prey"]``: such runs are experiments of their own."""
+    ``predator_prey[team="prey"]``: such runs are experiments of their own. A value that plays the
+    same battle as the default is no difference (``envs.same_battle``)."""
     options = json.loads(env_kwargs) if env_kwargs else {}
     if not options:  # most runs: no need to look the env's defaults up
         return env
@@ -112,7 +113,7 @@ def env_key(env: str, env_kwargs: str | None) -> str:
         defaults = {}
     # Compact JSON: a name without spaces passes through the shell's word lists whole.
     changed = [f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in sorted(options.items())
-               if k not in defaults or defaults[k] != v]
+               if k not in defaults or not envs.same_battle(env, k, v, defaults[k])]
     return f"{env}[{','.join(changed)}]" if changed else env
 
 

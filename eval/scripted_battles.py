@@ -16,9 +16,9 @@ back (the simulator's default, StarCraft II's rule; ``--no-auto-acquire`` for SM
 it wins nothing). ``--clocks`` plays each scenario under each clock named (``envs.combat.clock``:
 StarCraft II's by default; SMAClite's, under which runs made before the clock existed trained).
 ``--unit-figures`` plays each scenario whose units differ between the sets of unit figures
-(``envs.unit_figures_names()``: the stalker's, medivac's and hydralisk's battles) under each set
-named, SMAC's by default and/or the ladder's (``envs.combat.units.FIGURE_CHANGES``); the others
-play once ("any").
+(``envs.unit_figures_names()``: the battles of stalkers, marauders, medivacs and hydralisks)
+under each set named, "liberty" (SMAC's with the game's scan range) by default, "smac" (SMAClite's
+scan range) and/or "ladder" (``envs.combat.units.FIGURE_CHANGES``); the others play once ("any").
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from envs.combat.units import DEFAULT_UNIT_FIGURES, UNIT_FIGURES  # noqa: E402
 from eval.runs import write_table  # noqa: E402
 
 ClockName = Literal["sc2", "smaclite"]
-FigureSet = Literal["smac", "ladder"]
+FigureSet = Literal["liberty", "smac", "ladder"]
 LayoutName = Literal["smac", "open"]
 # tyro's choices are envs.combat's own sets.
 assert get_args(FigureSet) == UNIT_FIGURES and get_args(LayoutName) == LAYOUTS

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from envs.combat import CombatEnv, core
-from envs.combat.units import UNIT_TYPES
+from envs.combat.units import UNIT_TYPES, get_unit_type
 
 GAME_SECONDS = core.TICK * core.TICKS_PER_STEP  # game seconds per agent step, under either clock
 STOP, NO_OP, MOVE_EAST = core.STOP, core.NO_OP, core.MOVE_EAST
@@ -416,6 +416,38 @@ def test_auto_acquire_leaves_moving_agents_and_the_enemy_ai_alone():
         runs.append((figures(env, 0), figures(env, 3)))
     assert runs[0] == runs[1]
     assert runs[1][1]["hp"] == 45.0  # the moving agent never fired
+
+
+# --------------------------------------------------------------------------- the built-in AI's scan range
+
+def test_a_unit_scans_the_larger_of_five_and_its_weapon_range_and_five_under_smaclites_sets():
+    # StarCraft II: Liberty's weapons keep the default minimum scan range, 5; the weapon's range wins
+    # where it is longer. SMAClite (the sets "smac" and "ladder") scans 5 with every unit.
+    for name, unit in UNIT_TYPES.items():
+        assert unit.scan_range == max(5.0, unit.range), name
+        for smaclite in ("smac", "ladder"):
+            assert get_unit_type(name, unit_figures=smaclite).scan_range == 5.0, (name, smaclite)
+
+
+@pytest.mark.parametrize("scenario, enemy, agent, distance, unit_figures, hit", [
+    # An enemy stalker 6.2 from a zealot's centre, the zealot's edge 5.7 away: within 6, beyond 5.
+    ("2s3z", 5, 2, 6.2, "liberty", True), ("2s3z", 5, 2, 6.2, "smac", False),
+    # An enemy marauder 6.1 from a marine's centre, its edge 5.725 away.
+    ("MMM", 10, 2, 6.1, "liberty", True), ("MMM", 10, 2, 6.1, "smac", False)])
+def test_the_enemy_ai_picks_up_a_target_within_its_scan_range_of_six_only_with_the_games_rule(
+        scenario, enemy, agent, distance, unit_figures, hit):
+    # The enemy attack-moves west, to the attack point (9, 16), away from an agent standing east of it:
+    # it fires only if it picks the agent up at once, which its weapon then reaches (range 6 + radii).
+    env = battle(scenario, keep=[enemy, agent], unit_figures=unit_figures)
+    env.set_unit(0, agent, x=20.0, y=16.0)
+    env.set_unit(0, enemy, x=20.0 - distance, y=16.0)
+    env.observe()
+    untouched = figures(env, agent)["hp"] + figures(env, agent)["shield"]
+    for _ in range(4):
+        act(env)
+    assert (figures(env, agent)["hp"] + figures(env, agent)["shield"] < untouched) == hit
+    assert (env.orders[0, enemy, core.TARGET] == agent) == hit
+    assert (figures(env, enemy)["x"] == 20.0 - distance) == hit  # it stands and shoots, or walks on
 
 
 # --------------------------------------------------------------------------- availability

@@ -177,12 +177,12 @@ def test_runs_from_before_smacs_unit_figures_get_the_ladders_and_new_ones_name_t
     # vbc.py names the set of unit figures of every run whose battle's units differ between the sets,
     # and the layout of every 6h_vs_8z run, the defaults included, so that its files keep their battle
     # when a default changes.
-    smacs = {"unit_figures": "smac", "layout": "smac"}
+    smacs = {"unit_figures": "liberty", "layout": "smac"}
     assert json.loads(vbc.recorded_env_kwargs("6h_vs_8z", "{}")) == smacs
     given = '{"unit_figures": "ladder", "layout": "open"}'
     assert vbc.recorded_env_kwargs("6h_vs_8z", given) == given
     assert json.loads(vbc.recorded_env_kwargs("2s3z", '{"terrain": false}')) == {"terrain": False,
-                                                                                 "unit_figures": "smac"}
+                                                                                 "unit_figures": "liberty"}
     assert vbc.recorded_env_kwargs("3m", "{}") == "{}"  # marines only: the same battle under every set
     assert vbc.recorded_env_kwargs("corridor", "{}") == "{}"  # zealots and zerglings, likewise
     resolved = vbc.resolve_args(vbc.Args(env="6h_vs_8z", comm="none"), n_agents=6)
@@ -205,7 +205,7 @@ def test_runs_from_before_smacs_unit_figures_get_the_ladders_and_new_ones_name_t
     hp_90 = write_args(str(tmp_path / "6h_vs_8z__qmix__4__0"), "6h_vs_8z",
                        '{"game_version": "4.10", "unit_figures": "ladder"}', today=True)
     stalkers = write_args(str(tmp_path / "2s3z__qmix__1__0"), "2s3z", "{}", today=True)
-    new = write_args(str(tmp_path / "2s3z__qmix__2__0"), "2s3z", '{"unit_figures": "smac"}', today=True)
+    new = write_args(str(tmp_path / "2s3z__qmix__2__0"), "2s3z", '{"unit_figures": "liberty"}', today=True)
     new_text = open(new).read()
     monkeypatch.setattr(sys, "argv", ["migrate_run_files.py", str(tmp_path)])
     migrate.main()
@@ -225,6 +225,30 @@ def test_runs_from_before_smacs_unit_figures_get_the_ladders_and_new_ones_name_t
     hydralisks = [t for t in envs.make("6h_vs_8z", **env_options(hp_80)).unit_types if t.name == "hydralisk"]
     assert [(t.hp, t.hp_regen) for t in hydralisks] == [(80, 0.0)] * 6
     assert envs.make("2s3z", **env_options(stalkers)).unit_types[0].damage == 13
+
+
+def test_runs_under_smaclites_scan_range_are_named_by_it_only_where_it_changes_the_battle(tmp_path):
+    from eval.run_experiments import RunnerArgs, plan
+    from eval.runs import read_run
+
+    # "smac" differs from the default "liberty" only in the stalker's and marauder's scan range: a
+    # 2s3z, MMM or 3s_vs_4z run that names it is an experiment of its own, and the grid trains the
+    # map again; a 6h_vs_8z one (hydralisks and zealots) is the same battle as today's.
+    runs = tmp_path / "runs"
+    for env in ("2s3z", "MMM", "3s_vs_4z", "6h_vs_8z"):
+        folder = runs / f"{env}__vbc_vdn__1__0"
+        write_args(str(folder), env, '{"unit_figures": "smac", "layout": "smac"}', today=True)
+        with open(folder / "metrics.csv", "w", newline="") as f:  # finished: 100 env steps
+            csv.writer(f).writerows([vbc.METRIC_FIELDS, [100] + [0] * (len(vbc.METRIC_FIELDS) - 1)])
+    named = {read_run(str(runs / f"{env}__vbc_vdn__1__0")).env: env for env in ("2s3z", "MMM", "3s_vs_4z", "6h_vs_8z")}
+    assert sorted(named) == ['2s3z[unit_figures="smac"]', '3s_vs_4z[unit_figures="smac"]', "6h_vs_8z",
+                             'MMM[unit_figures="smac"]']
+    assert envs.same_battle("6h_vs_8z", "unit_figures", "smac", "liberty")
+    assert not envs.same_battle("2s3z", "unit_figures", "smac", "liberty")
+    assert not envs.same_battle("6h_vs_8z", "unit_figures", "ladder", "liberty")  # the ladder's hydralisks
+    grid = RunnerArgs(envs=("2s3z", "6h_vs_8z"), methods=("vbc_vdn",), seeds=1, total_timesteps=100, run_dir=str(runs))
+    # 6h_vs_8z's run is this grid's and done; 2s3z's is another experiment, and a new run starts.
+    assert [(job.env, job.status) for job in plan(grid)] == [("2s3z", "new"), ("6h_vs_8z", "done")]
 
 
 @pytest.mark.parametrize("as_numpy", [False, True])  # format 3 kept tensors; older ones numpy arrays

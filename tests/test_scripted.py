@@ -73,7 +73,7 @@ def test_the_reference_figures_say_what_each_map_asks():
     assert 0.1 < mirrored["win_rate"] < 0.7  # a mirror match: won sometimes, lost more often
     assert mirrored["enemies_killed"] > 2.0 and mirrored["enemies"] == 5
     text = markdown([kite_or_lose, mirrored], 64)
-    assert "| 3s_vs_4z | sc2 | smac | 0.0% ± 0.0% |" in text and "| 2s3z | sc2 | smac |" in text
+    assert "| 3s_vs_4z | sc2 | liberty | 0.0% ± 0.0% |" in text and "| 2s3z | sc2 | liberty |" in text
     assert "--clocks" not in text and "--unit-figures" not in text  # the defaults
 
 
@@ -87,15 +87,15 @@ def test_the_table_plays_each_scenario_under_each_clock_asked_for():
 
 
 def test_the_table_plays_each_set_of_unit_figures_asked_for_where_it_matters():
-    smac, ladder = (play("6h_vs_8z", episodes=64, seed=0, unit_figures=f) for f in ("smac", "ladder"))
-    assert (smac["unit_figures"], ladder["unit_figures"]) == ("smac", "ladder")
+    smac, ladder = (play("6h_vs_8z", episodes=64, seed=0, unit_figures=f) for f in ("liberty", "ladder"))
+    assert (smac["unit_figures"], ladder["unit_figures"]) == ("liberty", "ladder")
     # SMAC's hydralisks regenerate: the same battles last longer and they take more zealots with them.
     assert smac["episode_length"] > ladder["episode_length"] and smac["enemies_killed"] > ladder["enemies_killed"]
     same = play("3m", episodes=16, seed=0, unit_figures="ladder")
     assert same["unit_figures"] == "any"  # marines only: the sets change nothing
     text = markdown([smac, ladder, same], 64)
     assert "| 6h_vs_8z | sc2 | ladder |" in text and "| 3m | sc2 | any |" in text
-    assert "--unit-figures smac ladder" in text
+    assert "--unit-figures liberty ladder" in text
     assert "--unit-figures" not in markdown([smac], 64)
 
 

@@ -63,13 +63,15 @@ class CombatEnv:
     ``envs.combat.clock``. Runs saved before the clock existed ran under "smaclite" and keep it:
     vbc.py's checkpoint formats 1-4), ``unit_overrides`` (figures to change, by unit
     type, e.g. ``{"stalker": {"damage": 13, "bonus": {"armored": 5}}}``: an experiment of its own,
-    named by them; see ``envs.combat.units.FIGURES``), ``unit_figures`` ("smac", the default: the
-    units of SMAC's maps, which load the Liberty mod alone; "ladder": the figures the simulator had
-    first, the ladder's as SMAClite quotes them, where the stalker hits for 13 (+5 armored) every
-    1.34 s, the medivac flies at 3.5 and keeps pace with its team's slowest fighter (SMAClite's
-    rule) and the hydralisk does not regenerate; see results/fidelity_units/README.md. vbc.py
-    records it in every run whose units differ between the two, and runs of such battles saved
-    before "smac" became the default ran "ladder"), ``layout``
+    named by them; see ``envs.combat.units.FIGURES``), ``unit_figures`` ("liberty", the default: the
+    units of SMAC's maps, which load the Liberty mod alone, scanning for targets as the game does,
+    within the larger of 5 and their weapon's range; "smac": the same, but every unit scans 5 as in
+    SMAClite, the default before "liberty"; "ladder": the figures the simulator had first, the
+    ladder's as SMAClite quotes them, where the stalker hits for 13 (+5 armored) every 1.34 s, the
+    medivac flies at 3.5 and keeps pace with its team's slowest fighter (SMAClite's rule), the
+    hydralisk does not regenerate and every unit scans 5; see results/fidelity_units/README.md.
+    vbc.py records it in every run whose units differ between the sets, and runs of such battles
+    saved before the option existed ran "ladder"), ``layout``
     ("smac", the default: the map's start points, attack point and terrain as SMAC's map file has
     them; "open": for 6h_vs_8z, whose map is a small walled arena, the open map with the teams at
     (9, 16) and (23, 16) that the simulator had first. vbc.py records it in every 6h_vs_8z run, and

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from envs.combat.units import UnitType, figure_set_unit_names, get_unit_type
+from envs.combat.units import UNIT_FIGURES, UnitType, get_unit_type
 
 # Terrain as the pathable cells of each row of the map, y = 0 (south) upwards: one
 # [x_start, x_end) run per row, (0, 0) for a row without any.
@@ -93,10 +93,15 @@ class Scenario:
         """The unit types that fight in this battle, on either side."""
         return {name for name, _ in (*self.allies, *self.enemies)}
 
+    def same_units(self, unit_figures: str, other: str) -> bool:
+        """Whether the sets of figures ``unit_figures`` and ``other`` give this battle's units the same figures."""
+        return all(get_unit_type(name, unit_figures=unit_figures) == get_unit_type(name, unit_figures=other)
+                   for name in self.unit_names)
+
     @property
     def depends_on_unit_figures(self) -> bool:
         """Whether a unit of this battle has figures that differ between the sets of ``unit_figures``."""
-        return bool(self.unit_names & figure_set_unit_names())
+        return not all(self.same_units(UNIT_FIGURES[0], other) for other in UNIT_FIGURES[1:])
 
     @property
     def n_agents(self) -> int:

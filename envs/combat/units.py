@@ -8,6 +8,9 @@ and Liquipedia quote them): the stalker, the medivac and the hydralisk differ. T
 seconds, as Liquipedia quotes it (one is 1.4 game seconds, see ``clock``): figures the game's data
 gives per game second (heal, energy) are converted; the env's clock turns them all into the
 kernels' game seconds. Distances are in map units, ``size`` is the unit's diameter.
+The ``scan_range`` in which the built-in AI and idle agents pick targets is the game's: the larger
+of the weapon's minimum scan range (Liberty's is 5 for every weapon here) and its range, so stalkers
+and marauders scan 6.
 A unit's weapon ``range`` is measured edge to edge, as in the game: a unit can hit a target
 whose centre is within ``range + own radius + target radius``.
 
@@ -52,7 +55,7 @@ class UnitType:
     energy_max: float = 0.0
     energy_start: float = 0.0
     energy_regen: float = 0.0  # energy per second
-    scan_range: float = 5.0  # how far the built-in AI looks for targets (SMAClite's default)
+    scan_range: float = 5.0  # how far the built-in AI looks for targets: max(5, range) as in the game
     # A healer that, moving, flies no faster than its team's slowest living fighter: SMAClite's rule
     # ("healers shouldn't overtake allies"), which StarCraft II does not have; the "ladder" set's.
     keeps_pace: bool = False
@@ -78,7 +81,7 @@ UNIT_TYPES: dict[str, UnitType] = {
         UnitType(
             # Liberty's Particle Disruptors: 10 (+4 armored) every 1.44 game s (1.03 Faster s).
             "stalker", hp=80, shield=80, armor=1, damage=10, bonus={ARMORED: 4}, cooldown=1.44 / FASTER,
-            range=6, speed=4.13, size=1.25, attributes=frozenset({ARMORED, MECHANICAL}),
+            range=6, speed=4.13, size=1.25, attributes=frozenset({ARMORED, MECHANICAL}), scan_range=6,
         ),
         UnitType(
             "zealot", hp=100, shield=50, armor=1, damage=8, hits=2, cooldown=0.86,
@@ -92,7 +95,7 @@ UNIT_TYPES: dict[str, UnitType] = {
         UnitType(
             # Marauders' Punisher Grenades hit ground units only.
             "marauder", hp=125, armor=1, damage=10, bonus={ARMORED: 10}, cooldown=1.07, range=6,
-            speed=3.15, size=1.125, attributes=frozenset({ARMORED, BIOLOGICAL}), targets_air=False,
+            speed=3.15, size=1.125, attributes=frozenset({ARMORED, BIOLOGICAL}), targets_air=False, scan_range=6,
         ),
         UnitType(
             # The game's 9 hp and 0.5625 energy per game second: 12.6 and 0.7875 per Faster second
@@ -116,16 +119,20 @@ UNIT_TYPES: dict[str, UnitType] = {
 }
 
 
-# The sets of figures the simulator has, the default first: "smac", UNIT_TYPES as above (SMAC's
-# maps), and "ladder", the units the simulator had first (the ladder's figures as SMAClite quotes them,
-# except the hydralisk's 80 hp, and SMAClite's healer that keeps pace). Runs record the set (vbc.py), so
-# their battles outlive a change.
-UNIT_FIGURES = ("smac", "ladder")
+# The sets of figures the simulator has, the default first. "liberty": UNIT_TYPES as above, SMAC's maps
+# as StarCraft II plays them. "smac": the same but SMAClite's scan range of 5 for every unit, the
+# default until the game's scan rule was read (runs of 2s3z, MMM and 3s_vs_4z that name it keep their
+# battles; elsewhere it is the same battle as "liberty"). "ladder": the units the simulator had first,
+# the ladder's figures as SMAClite quotes them (except the hydralisk's 80 hp), SMAClite's scan range and
+# its healer that keeps pace. Runs record the set (vbc.py), so their battles outlive a change.
+UNIT_FIGURES = ("liberty", "smac", "ladder")
 DEFAULT_UNIT_FIGURES = UNIT_FIGURES[0]
 FIGURE_CHANGES: dict[str, dict[str, dict]] = {
-    "smac": {},
+    "liberty": {},
+    "smac": {"stalker": {"scan_range": 5.0}, "marauder": {"scan_range": 5.0}},
     "ladder": {
-        "stalker": {"damage": 13, "bonus": {ARMORED: 5}, "cooldown": 1.34},
+        "stalker": {"damage": 13, "bonus": {ARMORED: 5}, "cooldown": 1.34, "scan_range": 5.0},
+        "marauder": {"scan_range": 5.0},
         "medivac": {"speed": 3.5, "keeps_pace": True},
         "hydralisk": {"hp_regen": 0.0},
     },
@@ -187,9 +194,3 @@ def get_unit_type(name: str, overrides: UnitOverrides | None = None,
         raise ValueError(f"unknown unit type {name!r}; known unit types: {', '.join(UNIT_TYPES)}") from None
     changes = {**FIGURE_CHANGES[unit_figures].get(name, {}), **(overrides or {}).get(name, {})}
     return dataclasses.replace(unit, **changes)
-
-
-def figure_set_unit_names() -> set[str]:
-    """The unit types whose figures depend on ``unit_figures``."""
-    return {name for changes in FIGURE_CHANGES.values() for name in changes}
-
