@@ -21,9 +21,11 @@ it has the other sign and p does. Matching FC (claim 3) is a non-inferiority tes
 that VBC's win rate exceeds FC's less ``--match-margin`` (10 points), tested by Welch's test of
 VBC's values plus the margin against FC's, with the same verdicts; its beta column says at what
 cost. (Not being significantly below FC is no evidence of a match with a few seeds.) The beta
-claim holds where the ratio is at least 2. A scenario whose runs allow no comparison (one side
-missing, as while a grid is under way) gets one row with the verdict "untestable", and a
-comparison with one seed on a side the verdict "untested: one seed". Writes
+claim (4) is that SchedNet's beta is at least twice VBC's: Welch's test of SchedNet's per-seed
+betas against twice VBC's, with the same verdicts, beside the ratio of the means. A scenario
+whose runs allow no comparison (one side missing, as while a grid is under way) gets one row with
+the verdict "untestable", and a comparison with one seed on a side the verdict "untested: one
+seed". Writes
 ``<out>.md`` and ``<out>.csv``.
 """
 
@@ -142,12 +144,15 @@ def claims(args: ClaimsArgs) -> list[dict]:
                 env_rows.append(row)
         for a in VBC:
             if a in betas and "schednet" in betas:
-                vbc_beta, sched_beta = float(betas[a].mean()), float(betas["schednet"].mean())
-                ratio = sched_beta / vbc_beta if vbc_beta > 0 else math.inf
+                vbc, sched = betas[a], betas["schednet"]
+                ratio = float(sched.mean() / vbc.mean()) if vbc.mean() > 0 else math.inf
+                # At least 2x below: SchedNet's betas against twice VBC's, Welch-tested like the win rates.
+                p = welch_p(sched, 2 * vbc)
+                tested = verdict(float(sched.mean() - 2 * vbc.mean()), p, args.alpha) \
+                    if min(len(vbc), len(sched)) >= 2 else UNTESTED
                 env_rows.append({"env": env, "claim": "4 beta 2-10x below SchedNet's", "a": a, "b": "schednet",
-                                 "beta_a": vbc_beta, "beta_b": sched_beta, "ratio": ratio,
-                                 "seeds_a": len(betas[a]), "seeds_b": len(betas["schednet"]),
-                                 "verdict": "holds" if ratio >= 2 else "fails"})
+                                 "beta_a": float(vbc.mean()), "beta_b": float(sched.mean()), "ratio": ratio, "p": p,
+                                 "seeds_a": len(vbc), "seeds_b": len(sched), "verdict": tested})
         if not env_rows:  # e.g. a scenario whose grid is under way: say so rather than print nothing
             env_rows.append({"env": env, "claim": "none testable", "a": "+".join(by_method), "b": "",
                              "seeds_a": sum(len(rs) for rs in by_method.values()), "seeds_b": 0,
@@ -165,7 +170,8 @@ def markdown(rows: list[dict], args: ClaimsArgs) -> str:
     what = "win rate" if args.metric == "win_rate" else args.metric
     margin = f"{args.match_margin * 100:g} points" if args.metric == "win_rate" else f"{args.match_margin:g}"
     lines = [f"**The paper's claims** ({what} at the scenario's common budget; Welch's t-test, two-sided, "
-             f"alpha {args.alpha}; claim 3 tests that VBC's {what} exceeds FC's less {margin})", ""]
+             f"alpha {args.alpha}; claim 3 tests that VBC's {what} exceeds FC's less {margin}, claim 4 that "
+             "SchedNet's beta exceeds twice VBC's)", ""]
     for env in dict.fromkeys(r["env"] for r in rows):
         env_rows = [r for r in rows if r["env"] == env]
         if env_rows[0]["verdict"] == "untestable":
@@ -177,13 +183,13 @@ def markdown(rows: list[dict], args: ClaimsArgs) -> str:
                   f"| claim | comparison | {what} | p | beta | verdict |", "|---|---|---|---|---|---|"]
         for r in env_rows:
             comparison = f"{side(r['a'])} vs {side(r['b'])} ({r['seeds_a']} vs {counted(r['seeds_b'], 'seed')})"
+            p = "-" if math.isnan(r["p"]) else f"{r['p']:.3f}"
             if "ratio" in r:
-                numbers, p = "", ""
+                numbers = ""
                 beta = f"{r['beta_a']:.1%} vs {r['beta_b']:.1%}: {r['ratio']:.1f}x"
             else:
                 fmt = (lambda v: f"{v:.1%}") if args.metric == "win_rate" else (lambda v: f"{v:.3g}")
                 numbers = f"{fmt(r['a_mean'])} vs {fmt(r['b_mean'])}"
-                p = "-" if math.isnan(r["p"]) else f"{r['p']:.3f}"
                 beta = f"{r['beta_a']:.1%} vs {r['beta_b']:.1%}" if "beta_a" in r else ""
             lines.append(f"| {r['claim']} | {comparison} | {numbers} | {p} | {beta} | {r['verdict']} |")
         lines.append("")

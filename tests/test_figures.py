@@ -248,7 +248,8 @@ def test_mpe_table_navigation_and_predator_scores(grid):
 # Per-seed end-of-training win rates and betas of a made-up 2s3z grid (3 seeds a method).
 CLAIM_WINS = {"vbc_vdn": [0.9, 0.8, 0.85], "vbc_qmix": [0.7, 0.75, 0.8], "fc": [0.8, 0.9, 0.7],
               "schednet": [0.5, 0.6, 0.55], "vdn": [0.3, 0.4, 0.35], "qmix": [0.2, 0.3, 0.25]}
-CLAIM_BETAS = {"vbc_vdn": 0.1, "vbc_qmix": 0.3, "fc": 0.9, "schednet": 0.4, "vdn": 0.0, "qmix": 0.0}
+CLAIM_BETAS = {"vbc_vdn": [0.09, 0.1, 0.11], "vbc_qmix": [0.28, 0.3, 0.32], "fc": [0.88, 0.9, 0.92],
+               "schednet": [0.38, 0.4, 0.42], "vdn": [0.0] * 3, "qmix": [0.0] * 3}
 
 
 @pytest.fixture
@@ -256,7 +257,7 @@ def claim_grid(tmp_path):
     for method, wins in CLAIM_WINS.items():
         for seed, win in enumerate(wins, start=1):
             make_run(tmp_path, "2s3z", method, seed, [0, 100, 200],
-                     {"win_rate": [0.0, 0.1, win], "beta": [0.5, 0.5, CLAIM_BETAS[method]]})
+                     {"win_rate": [0.0, 0.1, win], "beta": [0.5, 0.5, CLAIM_BETAS[method][seed - 1]]})
     # Seed 4 of VBC+VDN went on to 300 steps and lost everything there: compared at the grid's 200.
     make_run(tmp_path, "2s3z", "vbc_vdn", 4, [0, 100, 200, 300],
              {"win_rate": [0.0, 0.1, 0.85, 0.0], "beta": [0.5, 0.5, 0.1, 0.9]})
@@ -285,13 +286,17 @@ def test_claims_are_welch_tests_on_per_seed_values_at_the_common_budget(claim_gr
     assert fc["p"] == pytest.approx(stats.ttest_ind([0.8, 0.85, 0.9], [0.8, 0.9, 0.7], equal_var=False).pvalue)
     assert fc["p"] > 0.05 and fc["verdict"] == "leans"
     assert (fc["beta_a"], fc["beta_b"]) == (pytest.approx(0.3), pytest.approx(0.9))
-    assert found[("4", "vbc_vdn", "schednet")]["ratio"] == pytest.approx(4.0)
-    assert found[("4", "vbc_vdn", "schednet")]["verdict"] == "holds"
-    assert found[("4", "vbc_qmix", "schednet")]["verdict"] == "fails"  # 0.4 / 0.3 < 2
+    # Claim 4: SchedNet's betas (0.38, 0.4, 0.42) against twice VBC+VDN's (0.09, 0.1, 0.11, 0.1).
+    beta_claim = found[("4", "vbc_vdn", "schednet")]
+    assert beta_claim["ratio"] == pytest.approx(4.0)
+    assert beta_claim["p"] == pytest.approx(stats.ttest_ind([0.38, 0.4, 0.42], [0.18, 0.2, 0.22, 0.2],
+                                                            equal_var=False).pvalue)
+    assert beta_claim["p"] < 0.05 and beta_claim["verdict"] == "holds"
+    assert found[("4", "vbc_qmix", "schednet")]["verdict"] == "fails"  # 0.4 against 2 x 0.3, clearly below
     text = claims.markdown(rows, claims.ClaimsArgs(last=1))
     assert "*2s3z* (200 steps; each run: mean of its last 1 evaluations)" in text
     assert "| 4 beta 2-10x below SchedNet's | VBC+QMIX vs SchedNet" in text
-    assert "10.0% vs 40.0%: 4.0x | holds |" in text
+    assert f"| {beta_claim['p']:.3f} | 10.0% vs 40.0%: 4.0x | holds |" in text
 
 
 def test_a_scenario_with_one_side_only_is_named_untestable_not_left_blank(claim_grid):
