@@ -77,7 +77,9 @@ def pareto(args: ParetoArgs) -> list[dict]:
         raise ValueError(f"--methods takes VBC methods: {', '.join(VBC_METHODS)}; got {', '.join(unknown) or 'none'}")
     runs = [r for r in find_runs(args.runs) if r.method in args.methods and (not args.envs or r.env in args.envs)]
     calibrated = [(r, c) for r in runs if (c := r.calibration) is not None]
-    envs = list(args.envs) or list(dict.fromkeys(r.env for r, _ in calibrated))
+    # A map whose VBC runs have not started yet (a grid under way) has no trade-off to draw yet.
+    envs = [env for env in args.envs if any(r.env == env for r in runs)] or list(args.envs) or \
+        list(dict.fromkeys(r.env for r, _ in calibrated))
     if not calibrated or any(all(r.env != env for r, _ in calibrated) for env in envs):
         missing = [env for env in envs if all(r.env != env for r, _ in calibrated)] or ["any env"]
         raise ValueError(f"no calibrated run of {', '.join(args.methods)} on {', '.join(missing)} under "

@@ -345,6 +345,9 @@ def test_pareto_writes_a_figure_per_map_and_refuses_mixed_battles(tmp_path, monk
     pareto.main()
     assert os.path.getsize(out + "_3m.png") > 0 and os.path.getsize(out + "_3m.svg") > 0
     assert {r["method"] for r in csv.DictReader(open(out + ".csv"))} == {"vbc_vdn", "vbc_qmix"}
+    # A map named whose VBC runs have not started (no 2s3z run here) is left out beside one that has them.
+    rows = pareto.pareto(pareto.ParetoArgs(runs=(str(tmp_path / "runs"),), envs=("3m", "2s3z")))
+    assert {r["env"] for r in rows} == {"3m"}
     calibrated_run(tmp_path / "runs", "vbc_vdn", 2, grid, episodes=64)
     with pytest.raises(ValueError, match="the calibrations of VBC\\+VDN on 3m played different validation battles"):
         pareto.pareto(pareto.ParetoArgs(runs=(str(tmp_path / "runs"),)))
