@@ -208,7 +208,8 @@ def test_a_killed_worker_is_retried_and_its_run_resumes_from_the_last_synced_che
 
 
 def test_ctrl_c_stops_the_runs_with_their_checkpoints_and_the_same_command_finishes_the_grid(cluster, tmp_path):
-    total = 2000
+    # Runs of some 10 s, long enough that neither finishes in the seconds Ctrl-C takes to reach it through Ray.
+    total = 8000
     args = grid(tmp_path, methods=("vdn",), total_timesteps=total)
     cli = [sys.executable, run_experiments.__file__, "--backend", "ray", "--address",
            cluster.get_runtime_context().gcs_address, "--envs", "signal", "--methods", "vdn", "--seeds", "2",
