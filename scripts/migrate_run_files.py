@@ -9,8 +9,8 @@ stand, SMAClite's rule, where the default since is StarCraft II's ``auto_acquire
 and 2 had open maps, where the default since is the map's terrain; formats 1-4 had SMAClite's
 clock, where the default since is StarCraft II's ``clock``). Files of battles whose units differ
 between the sets of unit figures, of any format, that name no set ran the ladder's and get
-``"unit_figures": "ladder"`` (the default since was "smac", then "liberty"; vbc.py has named the set in such runs
-since, so their args.json is judged alone). Of those, files with hydralisks (6h_vs_8z) written
+``"unit_figures": "ladder"`` (the default since was "smac", then "liberty"; vbc.py has named the
+set in such runs since, so their args.json is judged alone). Of those, files with hydralisks (6h_vs_8z) written
 before the retired ``game_version`` option, or naming its "4.10", had 90-hp hydralisks and get
 ``"unit_overrides": {"hydralisk": {"hp": 90}}``; the option itself leaves their files. Files of
 6h_vs_8z that name no layout ran the open map and get ``"layout": "open"``. A checkpoint that held its replay

@@ -55,7 +55,7 @@ class UnitType:
     energy_max: float = 0.0
     energy_start: float = 0.0
     energy_regen: float = 0.0  # energy per second
-    scan_range: float = 5.0  # how far the built-in AI looks for targets: max(5, range) as in the game
+    scan_range: float = 5.0  # how far the built-in AI looks for targets; the game's: max(5, range)
     # A healer that, moving, flies no faster than its team's slowest living fighter: SMAClite's rule
     # ("healers shouldn't overtake allies"), which StarCraft II does not have; the "ladder" set's.
     keeps_pace: bool = False
