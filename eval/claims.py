@@ -147,12 +147,11 @@ def claims(args: ClaimsArgs) -> list[dict]:
                 vbc, sched = betas[a], betas["schednet"]
                 ratio = float(sched.mean() / vbc.mean()) if vbc.mean() > 0 else math.inf
                 # At least 2x below: SchedNet's betas against twice VBC's, Welch-tested like the win rates.
-                p = welch_p(sched, 2 * vbc)
-                tested = verdict(float(sched.mean() - 2 * vbc.mean()), p, args.alpha) \
-                    if min(len(vbc), len(sched)) >= 2 else UNTESTED
-                env_rows.append({"env": env, "claim": "4 beta 2-10x below SchedNet's", "a": a, "b": "schednet",
-                                 "beta_a": float(vbc.mean()), "beta_b": float(sched.mean()), "ratio": ratio, "p": p,
-                                 "seeds_a": len(vbc), "seeds_b": len(sched), "verdict": tested})
+                tested = compare(env, "4 beta 2-10x below SchedNet's", "schednet", sched, a, 2 * vbc, args.alpha)
+                env_rows.append({"env": env, "claim": tested["claim"], "a": a, "b": "schednet",
+                                 "beta_a": float(vbc.mean()), "beta_b": float(sched.mean()), "ratio": ratio,
+                                 "p": tested["p"], "seeds_a": len(vbc), "seeds_b": len(sched),
+                                 "verdict": tested["verdict"]})
         if not env_rows:  # e.g. a scenario whose grid is under way: say so rather than print nothing
             env_rows.append({"env": env, "claim": "none testable", "a": "+".join(by_method), "b": "",
                              "seeds_a": sum(len(rs) for rs in by_method.values()), "seeds_b": 0,
