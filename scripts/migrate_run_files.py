@@ -3,24 +3,24 @@
     python scripts/migrate_run_files.py results/              # every run folder below a folder
     python scripts/migrate_run_files.py RUN_FOLDER/model.pt   # one file
 
-checkpoint.pt and model.pt of formats 1-4 become format 5 with their battles unchanged: the
-combat defaults they ran under are written into their env options (format 1 had idle agents
-stand, SMAClite's rule, where the default since is StarCraft II's ``auto_acquire``; formats 1
-and 2 had open maps, where the default since is the map's terrain; formats 1-4 had SMAClite's
-clock, where the default since is StarCraft II's ``clock``). Files of battles whose units differ
-between the sets of unit figures, of any format, that name no set ran the ladder's and get
-``"unit_figures": "ladder"`` (the default since was "smac", then "liberty"; vbc.py has named the
-set in such runs since, so their args.json is judged alone). Of those, files with hydralisks (6h_vs_8z) written
-before the retired ``game_version`` option, or naming its "4.10", had 90-hp hydralisks and get
-``"unit_overrides": {"hydralisk": {"hp": 90}}``; the option itself leaves their files. Files of
-6h_vs_8z that name no layout ran the open map and get ``"layout": "open"``. A checkpoint that held its replay
-buffer moves it into replay/ beside it. args.json of a combat run gets the clock too (the runs'
-names in eval/runs.py come from it), unless its folder holds a checkpoint.pt or model.pt of
-today's format: a folder without either (runs kept without their models) is taken to be of
-before the clock, so convert only folders of older runs. metrics.csv files without the columns
-of ``vbc.METRIC_FIELDS`` (train_win_rate and train_return came later) get them, as nan. Current
-files are left as they are; every change is printed. Files load without pickle: tensors, plain
-values and, for the oldest checkpoints, numpy arrays, nothing that could run code.
+checkpoint.pt and model.pt of formats 1-4 become format 5 with their battles unchanged: the combat
+defaults they ran under are written into their env options (format 1 had idle agents stand,
+SMAClite's rule, where the default since is StarCraft II's ``auto_acquire``; formats 1 and 2 had
+open maps, where the default since is the map's terrain; formats 1-4 had SMAClite's clock, where the
+default since is StarCraft II's ``clock``). Files of battles whose units differ between the sets of
+unit figures, of any format, that name no set ran the ladder's and get ``"unit_figures": "ladder"``
+(the default since was "smac", then "liberty"; vbc.py has named the set in such runs since, so their
+args.json is judged alone). Of those, files with hydralisks (6h_vs_8z) written before the retired
+``game_version`` option, or naming its "4.10", had 90-hp hydralisks and get ``"unit_overrides":
+{"hydralisk": {"hp": 90}}``; the option itself leaves their files. Files of 6h_vs_8z that name no
+layout ran the open map and get ``"layout": "open"``. A checkpoint that held its replay buffer moves
+it into replay/ beside it. args.json of a combat run gets the clock too (the runs' names in
+eval/runs.py come from it), unless its folder holds a checkpoint.pt or model.pt of today's format: a
+folder without either (runs kept without their models) is taken to be of before the clock, so
+convert only folders of older runs. metrics.csv files without the columns of ``vbc.METRIC_FIELDS``
+(train_win_rate and train_return came later) get them, as nan. Current files are left as they are;
+every change is printed. Files load without pickle: tensors, plain values and, for the oldest
+checkpoints, numpy arrays, nothing that could run code.
 """
 
 from __future__ import annotations
