@@ -132,7 +132,7 @@ paper() {
   # A map's runs with SMAClite's scan range, named by the set "smac", stand in for it until its runs
   # with the game's land; then they move to results/history/paper_scan5/ (results/paper/README.md).
   smac='[unit_figures="smac"]'
-  default_maps="MMM 2s3z$smac 3s_vs_4z$smac 2s3z 3s5z 3s_vs_4z 6h_vs_8z 6z_vs_24zerg"
+  default_maps="MMM 2s3z 3s_vs_4z$smac 3s5z 3s_vs_4z 6h_vs_8z 6z_vs_24zerg"
   read -r -a maps <<< "${MAPS:-$default_maps}"
   read -r -a combat <<< "$(python eval/runs.py --runs "$root" --present "${maps[@]}")"
   # What run_grid.sh paper played for each run; the same here, so that only its cached results are read.
