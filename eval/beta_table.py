@@ -6,11 +6,13 @@ overhead) with the paper's StarCraft II value beside ours where it has one, and 
 Each run contributes its final test (test.json: 256 held-out battles), or, for runs without one,
 the mean of its last ``--last`` evaluations (one evaluation is only ``--eval-episodes`` battles);
 the cell is the mean over seeds +- the half-width of the 95% Student-t interval (eval/runs.py:
-mean_ci). Writes ``<out>.md`` and ``<out>.csv``.
+mean_ci). Writes ``<out>.md`` and ``<out>.csv``; with ``--headline PATH`` also the README's short
+form: win rate and beta per map, VBC at the calibrated thresholds with its fixed pair's in brackets.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 from dataclasses import dataclass
@@ -51,6 +53,11 @@ class TableArgs:
     thresholds: Literal["own", "calibrated"] = "own"
     """VBC's final test at its own thresholds (args.json) or at those eval/calibrate.py's paper rule chose
     (calibrated: from each run's calibration.json)"""
+    headline: str | None = None
+    """also write the README's headline table here (Markdown): the maps with at least --headline-seeds
+    seeds of every method, VBC calibrated with its own thresholds' figures in brackets"""
+    headline_seeds: int = 3
+    """the seeds a map needs of every method to appear in the headline table"""
 
 
 def table(args: TableArgs) -> list[dict]:
@@ -97,15 +104,52 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def short(value: float) -> str:
+    return "0" if value == 0 else f"{value:.1%}"
+
+
+def headline(calibrated: list[dict], own: list[dict], min_seeds: int) -> str:
+    """The README's table: a win rate and a beta column per map that has ``min_seeds`` seeds of every
+    method; a VBC cell shows the calibrated figure, then its own thresholds' in brackets. Without
+    such a map, a sentence that says so."""
+    methods = list(dict.fromkeys(r["method"] for r in calibrated))
+    found = {(r["env"], r["method"]): r for r in calibrated}
+    at_own = {(r["env"], r["method"]): r for r in own}
+    env_names = [env for env in dict.fromkeys(r["env"] for r in calibrated)
+                 if all(found.get((env, m), {}).get("seeds", 0) >= min_seeds for m in methods)]
+    if not env_names:  # a grid just begun: the README says so until a map has its seeds
+        return f"No map has {counted(min_seeds, 'seed')} of every method ({', '.join(map(label, methods))}) yet.\n"
+    lines = ["| method | " + " | ".join(f"{env} win rate | {env} beta" for env in env_names) + " |",
+             "|---" * (2 * len(env_names) + 1) + "|"]
+    for method in methods:
+        cells = []
+        for env in env_names:
+            for metric in ("win_rate", "beta"):
+                text = short(found[env, method][metric])
+                if method.startswith("vbc") and (env, method) in at_own:
+                    text += f" ({short(at_own[env, method][metric])})"
+                cells.append(text)
+        lines.append(f"| {label(method)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     args = tyro.cli(TableArgs)
     try:
         rows = table(args)
+        if args.headline is not None:
+            own = rows if args.thresholds == "own" else table(dataclasses.replace(args, thresholds="own"))
+            short_table = headline(rows, own, args.headline_seeds)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
     text = markdown(rows)
     write_table(text, rows, args.out)
     print(text)
+    if args.headline is not None:
+        os.makedirs(os.path.dirname(os.path.abspath(args.headline)), exist_ok=True)
+        with open(args.headline, "w") as f:
+            f.write(short_table)
+        print(f"wrote {args.headline}")
 
 
 if __name__ == "__main__":

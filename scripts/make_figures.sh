@@ -147,7 +147,7 @@ paper() {
     python eval/calibrate.py --runs "$root" --envs "${combat[@]}" "${calibration[@]}" --out "$out/calibration"
     calibrated=(--runs "$root" --envs "${combat[@]}" --thresholds calibrated)
     python eval/aggregate.py "${calibrated[@]}" --out "$out/aggregate"  # Figure 2: over maps
-    python eval/beta_table.py "${calibrated[@]}" --out "$out/beta_table"  # Table 2
+    python eval/beta_table.py "${calibrated[@]}" --out "$out/beta_table" --headline "$out/headline.md"  # Table 2
     python eval/beta_table.py --runs "$root" --envs "${combat[@]}" --out "$out/beta_table_fixed"  # DEFAULTS' thresholds
     python eval/claims.py "${calibrated[@]}" --out "$out/claims"
     python eval/equal_beta.py --runs "$root" --envs "${combat[@]}" --out "$out/equal_beta"
@@ -172,8 +172,10 @@ paper() {
     python eval/mpe_table.py --runs "$root" --thresholds calibrated --out "$out/mpe_table"
   fi
   python eval/cost.py --runs "$root" --out "$out/cost"
-  # The report itself: its template's prose with the tables above in place (not for RUNS/OUT of your own).
-  [[ -n ${OUT:-} ]] || python eval/report.py --template results/paper/REPORT.in.md --out results/REPORT.md
+  # The report itself: its template's prose with the tables above in place, and the README's headline
+  # table renewed from the same file (not for RUNS/OUT of your own).
+  [[ -n ${OUT:-} ]] || python eval/report.py --template results/paper/REPORT.in.md --out results/REPORT.md \
+    --refresh README.md
 }
 
 case ${1:-grid} in

@@ -12,7 +12,7 @@ import pytest
 
 import vbc
 from eval import calibrate, equal_beta
-from eval.runs import find_runs
+from eval.runs import find_runs, label
 from eval.tradeoff import recommend
 
 GRID = dict(delta1=(0.1, 1.0), delta2=(1e-3, 1e-2), validation_episodes=8, test_episodes=8)
@@ -174,6 +174,25 @@ def test_the_tables_take_vbc_at_its_calibrated_thresholds_when_asked(runs):
     assert "calibrate.py's paper rule chose" in beta_table.markdown(rows)
     claimed = claims.claims(claims.ClaimsArgs(runs=(runs,), thresholds="calibrated"))
     assert "calibrate.py's paper rule chose" in claimed[0]["source"]
+
+
+def test_the_headline_table_shows_vbc_calibrated_with_its_own_thresholds_in_brackets(runs):
+    from eval import beta_table
+
+    calibrate.calibrate(calibrate.CalibrateArgs(runs=(runs,), **GRID))
+    rows = {t: beta_table.table(beta_table.TableArgs(runs=(runs,), thresholds=t)) for t in ("own", "calibrated")}
+    text = beta_table.headline(rows["calibrated"], rows["own"], min_seeds=2)
+    env = rows["own"][0]["env"]
+    assert text.splitlines()[0] == f"| method | {env} win rate | {env} beta |"
+    for method in ("vbc_vdn", "schednet"):
+        own, chosen = (next(r for r in rows[t] if r["method"] == method) for t in ("own", "calibrated"))
+        cells = next(line for line in text.splitlines() if line.startswith(f"| {label(method)} |")).split(" | ")[1:]
+        if method == "vbc_vdn":
+            assert cells[0] == f"{beta_table.short(chosen['win_rate'])} ({beta_table.short(own['win_rate'])})"
+        else:  # no thresholds, no brackets
+            assert cells[0] == beta_table.short(own["win_rate"])
+    assert beta_table.headline(rows["calibrated"], rows["own"], min_seeds=3).startswith(
+        "No map has 3 seeds of every method (VBC+VDN, ")
 
 
 def test_single_model_figures_play_vbc_at_its_calibrated_thresholds(runs):

@@ -369,6 +369,24 @@ def test_the_report_takes_its_tables_from_the_files_the_scripts_wrote(tmp_path):
         report.fill("x\n<!-- include paper/missing.md -->", str(tmp_path))
 
 
+def test_the_readme_renews_its_included_table_in_place_and_keeps_its_prose(tmp_path):
+    from eval import report
+
+    (tmp_path / "paper").mkdir()
+    (tmp_path / "paper" / "table.md").write_text("| new |\n")
+    readme = ("# Project\n\nProse.\n<!-- from paper/table.md -->\n| old |\n|---|\n<!-- end of paper/table.md -->\n"
+              "More prose.\n")
+    assert report.refresh(readme, str(tmp_path)) == ("# Project\n\nProse.\n<!-- from paper/table.md -->\n| new |\n"
+                                                     "<!-- end of paper/table.md -->\nMore prose.\n")
+    with pytest.raises(ValueError, match="README.md holds no included block"):
+        report.refresh("# Project\n", str(tmp_path), "README.md")
+    with pytest.raises(ValueError, match="README.md includes 'paper/gone.md', which is not a file"):
+        report.refresh("<!-- from paper/gone.md -->\nx\n<!-- end of paper/gone.md -->", str(tmp_path), "README.md")
+    empty = "<!-- from paper/table.md -->\n<!-- end of paper/table.md -->"  # a block not yet filled
+    filled = "<!-- from paper/table.md -->\n| new |\n<!-- end of paper/table.md -->"
+    assert report.refresh(empty, str(tmp_path)) == filled
+
+
 def test_runs_still_training_wait_for_their_final_model(lossy_runs):
     """A run without its final test is still training: neither calibrated nor played for message loss."""
     from eval import calibrate

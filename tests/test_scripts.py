@@ -51,7 +51,7 @@ def test_the_drivers_refuse_a_variant_they_do_not_know():
 # What the paper's report draws from a map's runs: every method's figures and tables, Figure 3 of its
 # seed-1 models, the cost. (The particle worlds' table is tests/test_figures.py's.)
 PAPER_FILES = {"win_rate", "beta_curves", "aggregate", "beta_table", "beta_table_fixed", "claims", "calibration",
-               "equal_beta", "pareto", "robustness", "cost", "beta_episode_3m", "battle_3m"}
+               "equal_beta", "pareto", "robustness", "cost", "beta_episode_3m", "battle_3m", "headline"}
 SMALL = {"CALIBRATE_ARGS": "--delta1 0.1 1 --delta2 1e-3 1e-2 --validation-episodes 4 --test-episodes 4",
          "ROBUSTNESS_ARGS": "--episodes 4"}
 
