@@ -23,7 +23,11 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import vbc  # noqa: E402
 from eval.runs import counted, find_runs, label, scenario_of, summarize, with_thresholds, write_table  # noqa: E402
+
+# The methods whose final test depends on thresholds (VBC's delta1 and delta2): the headline shows both.
+WITH_THRESHOLDS = tuple(m.name for m in vbc.METHODS if vbc.COMMS[m.comm].thresholds)
 
 # The paper's Table 2 (beta at the end of training in StarCraft II), as fractions.
 PAPER_BETA: dict[str, dict[str, float]] = {
@@ -126,7 +130,7 @@ def headline(calibrated: list[dict], own: list[dict], min_seeds: int) -> str:
         for env in env_names:
             for metric in ("win_rate", "beta"):
                 text = short(found[env, method][metric])
-                if method.startswith("vbc") and (env, method) in at_own:
+                if method in WITH_THRESHOLDS and (env, method) in at_own:
                     text += f" ({short(at_own[env, method][metric])})"
                 cells.append(text)
         lines.append(f"| {label(method)} | " + " | ".join(cells) + " |")
